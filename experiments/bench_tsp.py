@@ -1,0 +1,170 @@
+"""Benchmarks `kctss_jax.tsp.solve` against LKH-3 (through elkai).
+
+Both solve the same random Euclidean instances (uniform, clustered and
+jittered-lattice point sets) in the same run. Quality is the per-instance
+length ratio solver / LKH; throughput is instances per second of one batched,
+jitted, warmed-up call (median of repeats, compile timed apart) against LKH
+in a Python loop over the same instances.
+
+The "cycle" objective compares closed tours (what LKH solves). The "path"
+objective compares the open path from node 0 against LKH on the usual
+transformation: a dummy node joined to node 0 at cost 0 and to every other
+node at a prohibitive cost, so LKH's optimal cycle is the optimal path plus
+one prohibitive edge.
+
+Usage:
+  PYTHONPATH=. python experiments/bench_tsp.py [--sizes 16,32,64,128]
+      [--batch 256] [--batch-large 64] [--seed 0] [--repeats 3]
+      [--objectives cycle,path] [--out results/bench_tsp.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+import elkai
+import jax
+import numpy as np
+
+from kctss_jax import tsp
+
+_FAMILIES = ("uniform", "clustered", "lattice")
+_SCALE = 1000.0        # float distances -> LKH integer weights
+_PROHIBITIVE = 10**7   # dummy-node cost for the open-path transformation
+
+
+def make_points(rng: np.random.Generator, family: str, n: int) -> np.ndarray:
+  """(n, 2) points in the unit square of the named family."""
+  if family == "uniform":
+    return rng.random((n, 2))
+  if family == "clustered":
+    centres = rng.random((max(2, n // 12), 2))
+    which = rng.integers(0, len(centres), n)
+    return np.clip(centres[which] + 0.05 * rng.standard_normal((n, 2)), 0, 1)
+  side = int(np.ceil(np.sqrt(n)))
+  grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1)
+  cells = grid.reshape(-1, 2)[rng.permutation(side * side)[:n]]
+  return (cells + 0.5 + 0.15 * rng.standard_normal((n, 2))) / side
+
+
+def make_batch(rng: np.random.Generator, batch: int, n: int):
+  """Distances (B, n, n) float32 and the family of each instance."""
+  families = [_FAMILIES[b % len(_FAMILIES)] for b in range(batch)]
+  points = np.stack([make_points(rng, f, n) for f in families])
+  diff = points[:, :, None, :] - points[:, None, :, :]
+  return np.sqrt((diff**2).sum(-1)).astype(np.float32), families
+
+
+def lkh_cycle(dist: np.ndarray) -> list[int]:
+  """LKH's closed tour (node 0 first, no repeat) on one instance."""
+  tour = elkai.DistanceMatrix(
+      np.rint(dist * _SCALE).astype(int).tolist()).solve_tsp()
+  return tour[:-1]
+
+
+def lkh_path(dist: np.ndarray) -> list[int]:
+  """LKH's open path from node 0 via the dummy-node transformation."""
+  n = dist.shape[0]
+  weights = np.full((n + 1, n + 1), _PROHIBITIVE, dtype=np.int64)
+  weights[:n, :n] = np.rint(dist * _SCALE)
+  weights[n, n] = 0
+  weights[n, 0] = weights[0, n] = 0
+  cycle = elkai.DistanceMatrix(weights.tolist()).solve_tsp()[:-1]
+  # Orient so the dummy closes the cycle just before node 0.
+  if cycle[1] == n:
+    cycle = [0] + cycle[1:][::-1]
+  return [v for v in cycle if v != n]
+
+
+def length(dist: np.ndarray, tour: list[int], objective: str) -> float:
+  hops = sum(float(dist[a, b]) for a, b in zip(tour[:-1], tour[1:]))
+  if objective == "cycle":
+    hops += float(dist[tour[-1], tour[0]])
+  return hops
+
+
+def bench_size(n: int, batch: int, seed: int, repeats: int,
+               objective: str) -> dict:
+  rng = np.random.default_rng(seed + n)
+  dist, families = make_batch(rng, batch, n)
+  mask = np.ones((batch, n), bool)
+  config = tsp.config_for(n, objective)
+  solve = jax.jit(tsp.solve, static_argnums=3)
+  key = jax.random.key(seed)
+
+  start = time.perf_counter()
+  jax.block_until_ready(solve(dist, mask, key, config))
+  compile_s = time.perf_counter() - start
+
+  def timed_solve():
+    start = time.perf_counter()
+    out = jax.block_until_ready(solve(dist, mask, key, config))
+    return time.perf_counter() - start, out
+
+  # Solver runs before and after the LKH loop, so drifting machine load hits
+  # both sides.
+  solver_s, (tours, lengths) = timed_solve()
+  solver_times = [solver_s]
+  lkh_solve = lkh_cycle if objective == "cycle" else lkh_path
+  start = time.perf_counter()
+  lkh_tours = [lkh_solve(d) for d in dist]
+  lkh_s = time.perf_counter() - start
+  for _ in range(repeats - 1):
+    solver_times.append(timed_solve()[0])
+  solver_s = statistics.median(solver_times)
+
+  lkh_len = np.array([length(d, t, objective) for d, t in zip(dist, lkh_tours)])
+  ours = np.asarray(lengths, np.float64)
+  tours = np.asarray(tours)
+  for b in range(batch):
+    assert sorted(tours[b].tolist()) == list(range(n)) and tours[b, 0] == 0
+  ratio = ours / lkh_len
+  per_family = {f: float(ratio[[g == f for g in families]].mean())
+                for f in _FAMILIES}
+  return dict(
+      n=n, batch=batch, objective=objective, config=repr(config),
+      mean_ratio=float(ratio.mean()), worst_ratio=float(ratio.max()),
+      best_ratio=float(ratio.min()), mean_ratio_by_family=per_family,
+      solver_s=solver_s, solver_times_s=solver_times, lkh_s=lkh_s,
+      compile_s=compile_s, solver_ms_per_instance=1e3 * solver_s / batch,
+      lkh_ms_per_instance=1e3 * lkh_s / batch,
+      throughput_ratio=lkh_s / solver_s)
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  parser.add_argument("--sizes", default="16,32,64,128")
+  parser.add_argument("--batch", type=int, default=256)
+  parser.add_argument("--batch-large", type=int, default=64,
+                      help="batch for sizes >= 128 (LKH is slow there)")
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--repeats", type=int, default=3)
+  parser.add_argument("--objectives", default="cycle,path")
+  parser.add_argument("--out", default="results/bench_tsp.json")
+  args = parser.parse_args()
+
+  rows = []
+  header = (f"{'obj':>5} {'N':>4} {'B':>4} {'mean':>7} {'worst':>7} "
+            f"{'ours ms':>8} {'LKH ms':>8} {'speedup':>7} {'compile s':>9}")
+  print(header)
+  for objective in args.objectives.split(","):
+    for n in [int(s) for s in args.sizes.split(",")]:
+      batch = args.batch if n < 128 else args.batch_large
+      row = bench_size(n, batch, args.seed, args.repeats, objective)
+      rows.append(row)
+      print(f"{objective:>5} {n:>4} {batch:>4} {row['mean_ratio']:7.4f} "
+            f"{row['worst_ratio']:7.4f} {row['solver_ms_per_instance']:8.3f} "
+            f"{row['lkh_ms_per_instance']:8.3f} {row['throughput_ratio']:7.2f} "
+            f"{row['compile_s']:9.1f}", flush=True)
+  os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+  with open(args.out, "w") as f:
+    json.dump(dict(args=vars(args), devices=str(jax.devices()), rows=rows),
+              f, indent=1)
+  print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+  main()

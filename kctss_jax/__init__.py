@@ -1,0 +1,21 @@
+"""kctss_jax: KC-TSS multi-robot search planning as batched JAX kernels."""
+import importlib
+
+from kctss_jax.scenario import random_scenario, stack, unstack
+from kctss_jax.types import Plan, PlannerConfig, Scenario, TSPConfig
+
+# The planner pulls in every kernel; load it on first use so that importing one
+# kernel module stays light.
+_LAZY = {"plan": "kctss_jax.planner", "plan_batch": "kctss_jax.planner",
+         "trim": "kctss_jax.planner"}
+
+
+def __getattr__(name):
+  if name in _LAZY:
+    return getattr(importlib.import_module(_LAZY[name]), name)
+  raise AttributeError(f"module 'kctss_jax' has no attribute {name!r}")
+
+
+__all__ = ["Plan", "PlannerConfig", "Scenario", "TSPConfig", "plan",
+           "plan_batch", "random_scenario", "stack", "trim", "unstack"]
+__version__ = "0.1.0"

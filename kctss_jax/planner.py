@@ -1,0 +1,390 @@
+"""KC-TSS planning of a whole batch of scenarios.
+
+`plan_batch` runs the paper's Algorithm 1 on every scenario of a batch:
+
+1. distance fields from every agent start (geodesic, around blocked cells),
+   reachability, the uncertain cells and the waypoints (Algorithm 2);
+2. competency-weighted clustering (Algorithm 3) and the area split;
+3. one TSP per agent, all clusters of the batch solved together, grouped into
+   buckets of similar size so a 10-waypoint cluster is not padded to the
+   largest one (the local search costs N^2 per move);
+4. path selection (both traversal directions, team information gain) and the
+   scores (makespan, WAF).
+
+Each stage is one jitted, vmapped call over the batch. Between stages the host
+reads two small integers -- the largest waypoint count and the cluster sizes --
+to pick the static capacities; each distinct capacity compiles once.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kctss_jax import belief
+from kctss_jax import clustering
+from kctss_jax import geodesic
+from kctss_jax import metrics
+from kctss_jax import selection
+from kctss_jax import tsp
+from kctss_jax import waypoints
+from kctss_jax.scenario import is_batched, stack
+from kctss_jax.types import Plan, PlannerConfig, Scenario
+
+# Cluster sizes (nodes, start included) are padded up to one of these.
+_MIN_BUCKET = 8
+
+# Trace counters per stage, read by the tests to check compile-once behaviour.
+TRACE_COUNTS: dict[str, int] = {}
+
+
+def _count_trace(name: str):
+  TRACE_COUNTS[name] = TRACE_COUNTS.get(name, 0) + 1
+
+
+def _bucket(n: int) -> int:
+  """Smallest power of two >= n (and >= _MIN_BUCKET)."""
+  return max(_MIN_BUCKET, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
+
+
+def _start_cells(scenario: Scenario) -> chex.Array:
+  return geodesic.cell_of(scenario.agents_xy, scenario.cell_size)
+
+
+# ---------------------------------------------------------------- stage 1
+
+
+@chex.dataclass
+class _Coverage:
+  fields: chex.Array       # (K, H, W) float32 geodesic metres from each start
+  targets: chex.Array      # (H, W) bool uncertain reachable free cells
+  wp: waypoints.WaypointMap
+
+
+def _coverage_one(scenario: Scenario, entropy_threshold: float) -> _Coverage:
+  fields = geodesic.distance_fields(scenario.free, _start_cells(scenario),
+                                    scenario.agent_mask, scenario.cell_size)
+  reachable = jnp.any(jnp.isfinite(fields), axis=0) & scenario.free
+  targets = reachable & (belief.entropy(scenario.prior) > entropy_threshold)
+  radius = waypoints.unit_radius_cells(scenario.fov_m, scenario.agent_mask,
+                                       scenario.cell_size)
+  wp = waypoints.generate(targets, reachable, radius)
+  return _Coverage(fields=fields, targets=targets, wp=wp)
+
+
+@functools.partial(jax.jit, static_argnames="entropy_threshold")
+def _stage_coverage(batch: Scenario, entropy_threshold: float) -> _Coverage:
+  _count_trace("coverage")
+  return jax.vmap(lambda s: _coverage_one(s, entropy_threshold))(batch)
+
+
+# ---------------------------------------------------------------- stage 2
+
+
+@chex.dataclass
+class _Allocation:
+  rc: chex.Array             # (Wp, 2) int32 waypoint cells
+  xy: chex.Array             # (Wp, 2) float32 waypoint positions, metres
+  mask: chex.Array           # (Wp,) bool
+  start_dist: chex.Array     # (K, Wp) float32 geodesic start -> waypoint
+  assignment: chex.Array     # (Wp,) int32, -1 padding
+  sizes: chex.Array          # (K,) int32 waypoints per agent
+  area_m2: chex.Array        # (K,) float32 allocated area
+  eta_used: chex.Array       # (K,) float32 weights used by the clustering
+  eta_paper: chex.Array      # (K,) float32 the paper's competency (for WAF)
+  iterations: chex.Array     # () int32 clustering iterations
+
+
+def _allocate_one(scenario: Scenario, cov: _Coverage, eta_override,
+                  capacity: int, config: PlannerConfig) -> _Allocation:
+  rc, mask = waypoints.compact(cov.wp.is_waypoint, capacity)
+  start_dist = cov.fields[:, rc[:, 0], rc[:, 1]]
+  reach = jnp.isfinite(start_dist).T & mask[:, None]
+  eta_paper = clustering.competency(scenario.speed_mps, scenario.fov_m,
+                                    scenario.agent_mask)
+  if eta_override is not None:
+    eta_used = jnp.where(scenario.agent_mask, eta_override, 1.0)
+  elif config.use_competency:
+    eta_used = eta_paper
+  else:
+    eta_used = jnp.ones_like(eta_paper)
+  start_rc = scenario.agents_xy[:, ::-1] / scenario.cell_size - 0.5
+  result = clustering.cluster(
+      rc, mask, reach, start_rc, scenario.agent_mask, eta_used,
+      max_iters=config.cluster_iters, tol=config.cluster_tol,
+      min_points=config.min_points)
+  num_agents = scenario.speed_mps.shape[0]
+  area_w = waypoints.allocated_area(cov.wp.is_waypoint, cov.wp.covered,
+                                    cov.wp.radius, rc, mask, scenario.cell_size)
+  owner = jnp.where(mask, result.assignment, num_agents)
+  area = jax.ops.segment_sum(area_w, owner, num_segments=num_agents + 1)[:-1]
+  sizes = jax.ops.segment_sum(mask.astype(jnp.int32), owner,
+                              num_segments=num_agents + 1)[:-1]
+  xy = (rc[:, ::-1].astype(jnp.float32) + 0.5) * scenario.cell_size
+  return _Allocation(rc=rc, xy=jnp.where(mask[:, None], xy, 0.0), mask=mask,
+                     start_dist=start_dist, assignment=result.assignment,
+                     sizes=sizes, area_m2=area, eta_used=eta_used,
+                     eta_paper=eta_paper, iterations=result.iterations)
+
+
+@functools.partial(jax.jit, static_argnames=("capacity", "config"))
+def _stage_allocate(batch, cov, eta, capacity, config):
+  _count_trace("allocate")
+  if eta is None:
+    return jax.vmap(lambda s, c: _allocate_one(s, c, None, capacity, config))(batch, cov)
+  return jax.vmap(lambda s, c, e: _allocate_one(s, c, e, capacity, config))(
+      batch, cov, eta)
+
+
+# ---------------------------------------------------------------- stage 3
+
+
+def _cluster_nodes(alloc: _Allocation, agent: chex.Array, start_xy: chex.Array,
+                   num_nodes: int):
+  """Nodes of one agent's TSP: its start, then its waypoints in index order."""
+  capacity = alloc.mask.shape[0]
+  member = (alloc.assignment == agent) & alloc.mask
+  order_key = jnp.where(member, jnp.arange(capacity), capacity + jnp.arange(capacity))
+  take = min(num_nodes - 1, capacity)
+  idx = jnp.argsort(order_key)[:take]
+  if take < num_nodes - 1:
+    idx = jnp.pad(idx, (0, num_nodes - 1 - take))
+  valid = jnp.arange(num_nodes - 1) < jnp.sum(member)
+  idx = jnp.where(valid, idx, 0)
+  points = jnp.concatenate([start_xy[None], alloc.xy[idx]], axis=0)
+  start_dist = jnp.concatenate(
+      [jnp.zeros((1,)), jnp.where(valid, alloc.start_dist[agent, idx], 0.0)])
+  node_mask = jnp.concatenate([jnp.ones((1,), bool), valid])
+  return idx, points, node_mask, start_dist
+
+
+def _route_lengths(dist, tour, node_mask):
+  """Open-path length of the tour and of its reverse traversal from node 0."""
+  n_valid = jnp.sum(node_mask)
+  pos = jnp.arange(tour.shape[0])
+  safe = jnp.where(tour >= 0, tour, 0)
+  nxt = jnp.roll(safe, -1)
+  hop = jnp.where(pos + 1 < n_valid, dist[safe, nxt], 0.0)
+  forward = jnp.sum(hop)
+  first = safe[1]
+  last = safe[jnp.maximum(n_valid - 1, 0)]
+  has = n_valid > 1
+  reverse = forward - dist[0, first] + dist[0, last]
+  return jnp.where(has, forward, 0.0), jnp.where(has, reverse, 0.0)
+
+
+@functools.partial(jax.jit, static_argnames=("num_nodes", "config"))
+def _stage_tsp(batch, alloc, agents, keys, num_nodes, config):
+  """TSPs of the clusters listed in `agents` (B, P), -1 = empty slot."""
+  _count_trace("tsp")
+  num_slots = agents.shape[1]
+
+  def one_scenario(scenario, alloc, agents, key):
+    def one_cluster(agent):
+      safe_agent = jnp.maximum(agent, 0)
+      idx, points, node_mask, start_dist = _cluster_nodes(
+          alloc, safe_agent, scenario.agents_xy[safe_agent], num_nodes)
+      node_mask = node_mask & (agent >= 0)
+      node_mask = node_mask.at[0].set(True)
+      dist = geodesic.travel_matrix(points, node_mask, start_dist, scenario.free,
+                                    scenario.cell_size, config.max_los_cells)
+      return idx, node_mask, dist
+    idx, node_mask, dist = jax.vmap(one_cluster)(agents)
+    cluster_keys = jax.vmap(lambda a: jax.random.fold_in(key, jnp.maximum(a, 0)))(agents)
+    return idx, node_mask, dist, cluster_keys
+
+  idx, node_mask, dist, cluster_keys = jax.vmap(one_scenario)(batch, alloc, agents, keys)
+  b = agents.shape[0]
+  flat = lambda x: x.reshape((b * num_slots,) + x.shape[2:])
+  tours, _ = tsp.solve(flat(dist), flat(node_mask), flat(cluster_keys), config.tsp)
+  fwd, rev = jax.vmap(_route_lengths)(flat(dist), tours, flat(node_mask))
+  unflat = lambda x: x.reshape((b, num_slots) + x.shape[1:])
+  # Tour node j >= 1 is the cluster's waypoint idx[j - 1].
+  tours = unflat(tours)
+  node_to_wp = jnp.concatenate([jnp.full(idx.shape[:2] + (1,), -1, idx.dtype), idx], axis=2)
+  route = jnp.take_along_axis(node_to_wp, jnp.maximum(tours, 0), axis=2)
+  route = jnp.where(tours > 0, route, -1)[:, :, 1:]
+  return route, unflat(fwd), unflat(rev)
+
+
+# ---------------------------------------------------------------- stage 4
+
+
+@functools.partial(jax.jit, static_argnames=("max_radius_cells", "config"))
+def _stage_select(batch, alloc, routes, fwd, rev, max_radius_cells, config):
+  _count_trace("select")
+
+  def one(scenario, alloc, routes, fwd, rev):
+    entropy = belief.entropy(scenario.prior)
+    reverse, _ = selection.select_directions(
+        entropy, scenario.cell_size, scenario.agents_xy, scenario.fov_m,
+        scenario.speed_mps, scenario.agent_mask, alloc.xy, routes, fwd, rev,
+        horizon_waypoints=config.horizon_waypoints,
+        travel_cost_per_s=config.travel_cost_per_s,
+        exhaustive_max_agents=config.exhaustive_max_agents,
+        ascent_sweeps=config.ascent_sweeps, max_radius_cells=max_radius_cells)
+    reverse = reverse & scenario.agent_mask
+    chosen = jnp.where(reverse[:, None], selection.reverse_routes(routes), routes)
+    length = jnp.where(reverse, rev, fwd)
+    length = jnp.where(scenario.agent_mask, length, 0.0)
+    return Plan(
+        waypoints=alloc.xy, waypoint_mask=alloc.mask,
+        assignment=alloc.assignment, routes=chosen, route_length_m=length,
+        makespan_s=metrics.makespan(length, scenario.speed_mps, scenario.agent_mask),
+        waf=metrics.waf(alloc.area_m2, alloc.eta_paper, scenario.agent_mask),
+        allocated_area_m2=alloc.area_m2, eta=alloc.eta_used,
+        reversed_route=reverse)
+
+  return jax.vmap(one)(batch, alloc, routes, fwd, rev)
+
+
+# ---------------------------------------------------------------- public API
+
+
+def batch_keys(key: chex.Array, batch_size: int) -> chex.Array:
+  """One key per scenario: a single key is split, an array of B keys is kept."""
+  key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+  typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
+  single_ndim = 0 if typed else 1
+  if key.ndim == single_ndim:
+    return jax.random.split(key, batch_size)
+  if key.ndim != single_ndim + 1 or key.shape[0] != batch_size:
+    raise ValueError(f"key: expected one key or {batch_size} keys, got shape "
+                     f"{key.shape}")
+  return key
+
+
+def _check_config(config: PlannerConfig):
+  if not isinstance(config, PlannerConfig):
+    raise ValueError(f"config: expected a PlannerConfig, got {type(config).__name__}")
+  checks = (("cluster_iters", config.cluster_iters >= 1),
+            ("cluster_tol", config.cluster_tol >= 0),
+            ("min_points", config.min_points >= 0),
+            ("max_los_cells", config.max_los_cells >= 1),
+            ("horizon_waypoints", config.horizon_waypoints >= 1),
+            ("travel_cost_per_s", config.travel_cost_per_s >= 0),
+            ("ascent_sweeps", config.ascent_sweeps >= 1),
+            ("entropy_threshold", 0 <= config.entropy_threshold < math.log(2)))
+  for field, ok in checks:
+    if not ok:
+      raise ValueError(f"config.{field}: invalid value {getattr(config, field)!r}")
+  if config.max_waypoints is not None and config.max_waypoints < 1:
+    raise ValueError(f"config.max_waypoints: must be >= 1, got {config.max_waypoints}")
+
+
+def plan_batch(batch: Scenario, key: chex.Array,
+               config: PlannerConfig = PlannerConfig(), *, eta=None) -> Plan:
+  """Plans every scenario of a batch.
+
+  Args:
+    batch: a batched `Scenario` (from `kctss_jax.stack`).
+    key: one PRNG key (split into one per scenario) or an array of B keys.
+    config: planner settings.
+    eta: optional (B, K) clustering weights replacing the competency.
+
+  Returns:
+    A batched `Plan`: waypoints (B, Wp, 2), waypoint_mask (B, Wp), assignment
+    (B, Wp), routes (B, K, R), route_length_m (B, K), makespan_s (B,), waf (B,),
+    allocated_area_m2 (B, K), eta (B, K), reversed_route (B, K).
+  """
+  if not isinstance(batch, Scenario) or not is_batched(batch):
+    raise ValueError("batch: expected a batched Scenario (use kctss_jax.stack)")
+  _check_config(config)
+  b, _, _ = np.shape(batch.free)
+  num_agents = np.shape(batch.speed_mps)[1]
+  keys = batch_keys(key, b)
+  if eta is not None:
+    eta = np.asarray(eta, np.float32)
+    if eta.shape != (b, num_agents) or not np.isfinite(eta).all() or (eta <= 0).any():
+      raise ValueError(f"eta: expected ({b}, {num_agents}) positive finite "
+                       f"weights, got shape {eta.shape}")
+    eta = jnp.asarray(eta)
+
+  cov = _stage_coverage(batch, config.entropy_threshold)
+  most = int(jnp.max(cov.wp.count))
+  if config.max_waypoints is not None:
+    if most > config.max_waypoints:
+      raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
+                       f"than the {most} waypoints a scenario needs")
+    capacity = config.max_waypoints
+  else:
+    capacity = _bucket(max(most, 1))
+  alloc = _stage_allocate(batch, cov, eta, capacity, config)
+  del cov
+
+  sizes = np.asarray(alloc.sizes)                       # (B, K)
+  live = np.asarray(batch.agent_mask)
+  buckets = np.where(live, [[_bucket(n + 1) for n in row] for row in sizes], 0)
+  route_len = max(int(buckets.max()) - 1, 1)
+  routes = np.full((b, num_agents, route_len), -1, np.int32)
+  fwd = np.zeros((b, num_agents), np.float32)
+  rev = np.zeros((b, num_agents), np.float32)
+  for num_nodes in sorted(set(buckets[live].tolist())):
+    members = [np.flatnonzero(buckets[i] == num_nodes) for i in range(b)]
+    slots = _bucket(max(len(m) for m in members))
+    agents = np.full((b, slots), -1, np.int32)
+    for i, m in enumerate(members):
+      agents[i, :len(m)] = m
+    r, f, v = _stage_tsp(batch, alloc, jnp.asarray(agents), keys,
+                         num_nodes, config)
+    r, f, v = np.asarray(r), np.asarray(f), np.asarray(v)
+    for i, m in enumerate(members):
+      routes[i, m, :num_nodes - 1] = r[i, :len(m)]
+      fwd[i, m] = f[i, :len(m)]
+      rev[i, m] = v[i, :len(m)]
+
+  fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
+  max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))
+  return _stage_select(batch, alloc, jnp.asarray(routes), jnp.asarray(fwd),
+                       jnp.asarray(rev), max_radius, config)
+
+
+def plan(scenario: Scenario, key: chex.Array,
+         config: PlannerConfig = PlannerConfig(), *, eta=None) -> Plan:
+  """Plans one scenario; the same as its row in any padded batch.
+
+  Args:
+    scenario: an unbatched `Scenario`.
+    key: one PRNG key.
+    config: planner settings.
+    eta: optional (K,) clustering weights replacing the competency.
+
+  Returns:
+    An unbatched `Plan` (see `plan_batch` for the fields, without the B axis).
+  """
+  if not isinstance(scenario, Scenario) or is_batched(scenario):
+    raise ValueError("scenario: expected an unbatched Scenario")
+  key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+  out = plan_batch(stack([scenario]), key[None],
+                   config, eta=None if eta is None else np.asarray(eta)[None])
+  return jax.tree_util.tree_map(lambda x: x[0], out)
+
+
+def trim(plan_: Plan, num_agents: int | None = None) -> dict:
+  """A plan as numpy arrays with the padding removed (for comparisons, IO).
+
+  Args:
+    plan_: an unbatched `Plan`.
+    num_agents: keep only the first agents (drop padded ones).
+
+  Returns:
+    Dict of numpy arrays: waypoints (n, 2), assignment (n,), routes (list of
+    int arrays per agent), route_length_m, makespan_s, waf, allocated_area_m2.
+  """
+  mask = np.asarray(plan_.waypoint_mask)
+  n = int(mask.sum())
+  k = num_agents if num_agents is not None else np.shape(plan_.routes)[0]
+  routes = np.asarray(plan_.routes)[:k]
+  return dict(
+      waypoints=np.asarray(plan_.waypoints)[:n],
+      assignment=np.asarray(plan_.assignment)[:n],
+      routes=[r[r >= 0] for r in routes],
+      route_length_m=np.asarray(plan_.route_length_m)[:k],
+      makespan_s=float(plan_.makespan_s), waf=float(plan_.waf),
+      allocated_area_m2=np.asarray(plan_.allocated_area_m2)[:k],
+      reversed_route=np.asarray(plan_.reversed_route)[:k])

@@ -1,0 +1,553 @@
+"""Batched TSP solver: a memetic genetic algorithm with 2-opt and Or-opt.
+
+`solve` plans one tour per instance of a batch in a single jit-able call. Each
+instance is solved by the same fixed-shape program, vmapped over the batch:
+
+1. The valid nodes are compacted to the front (node 0 first, then the other
+   valid nodes in index order). All work happens on positions of this compact
+   order, so masked nodes and extra padding never enter a move or a random
+   draw, and an instance gives the same tour alone or inside a padded batch.
+2. Both objectives become a Hamiltonian path with two fixed ends: node 0 at
+   position 0 and a tail slot after the last valid node. The tail costs 0 to
+   reach for an open path and ``dist[0, j]`` for a closed cycle.
+3. A population is seeded with nearest-neighbour tours (the first exact, the
+   rest on randomly perturbed distances) and improved by best-improvement local
+   search over 2-opt and Or-opt moves (segments of 1 to 3 nodes, either way
+   round).
+4. Each generation, tournament-selected parents produce children by order
+   crossover (OX) and/or a local double-bridge kick; each child is improved by
+   local search and the best distinct tours of parents and children survive
+   (elitism: the best tour is never lost).
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from kctss_jax.types import TSPConfig
+
+_INF = jnp.inf
+# Or-opt segment lengths; the 2-opt move shares the length-2 forward term.
+_OR_LENGTHS = (1, 2, 3)
+# A move must gain more than this fraction of the instance's largest distance,
+# so float32 rounding cannot make the search cycle between equal tours.
+_REL_TOL = 1e-5
+
+
+def config_for(n: int, objective: Literal["path", "cycle"] = "path"
+               ) -> TSPConfig:
+  """Returns default solver settings sized for instances of ``n`` nodes.
+
+  Args:
+    n: padded number of nodes N (the static size of the instance arrays).
+    objective: "path" (open path from node 0) or "cycle" (closed tour).
+
+  Returns:
+    A `TSPConfig` whose effort grows with ``n``.
+  """
+  if n <= 16:
+    return TSPConfig(objective=objective, steps=32, kick_span=6)
+  if n <= 32:
+    return TSPConfig(objective=objective, steps=96, kick_span=10)
+  if n <= 64:
+    return TSPConfig(objective=objective, steps=256, kick_span=16)
+  return TSPConfig(objective=objective, steps=160, kick_span=24)
+
+
+def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,
+                objective: Literal["path", "cycle"] = "path") -> jax.Array:
+  """Length of tours given as node lists with -1 padding.
+
+  Args:
+    dist: (B, N, N) float distances.
+    tours: (B, N) int32 node indices, node 0 first, -1 after the last node.
+    mask: (B, N) bool valid nodes; only used to ignore entries of ``tours``
+      that name masked nodes (there are none in `solve`'s output).
+    objective: "path" sums the open path from ``tours[:, 0]``; "cycle" adds the
+      edge from the last node back to ``tours[:, 0]``.
+
+  Returns:
+    (B,) float32 lengths.
+  """
+  def one(d, t, m):
+    safe = jnp.maximum(t, 0)
+    on = (t >= 0) & m[safe]
+    hop = d[safe[:-1], safe[1:]]
+    length = jnp.sum(jnp.where(on[:-1] & on[1:], hop, 0.0))
+    if objective == "cycle":
+      count = jnp.sum(on)
+      last = safe[jnp.maximum(count - 1, 0)]
+      length = length + jnp.where(count >= 2, d[last, safe[0]], 0.0)
+    return length.astype(jnp.float32)
+  return jax.vmap(one)(dist, tours, mask)
+
+
+# ----------------------------------------------------------------------------
+# Compact working form of one instance.
+
+
+def _working_matrix(dist: jax.Array, order: jax.Array, n: jax.Array,
+                    objective: str) -> jax.Array:
+  """Distances between compact positions, with tail slots appended.
+
+  Args:
+    dist: (N, N) distances of one instance.
+    order: (N,) int32 original node of each compact index, valid nodes first.
+    n: () int32 number of valid nodes.
+    objective: "path" or "cycle".
+
+  Returns:
+    (N + 1, N + 1) float32 matrix W. Entries between valid indices (< n) are
+    distances; every index >= n is a tail slot: reaching it from valid index s
+    costs 0 (path) or ``dist[0, s]`` (cycle), and tail-to-tail costs 0.
+  """
+  size = order.shape[0] + 1
+  idx = jnp.arange(size)
+  node = jnp.concatenate([order, order[:1]])
+  w = dist.astype(jnp.float32)[node[:, None], node[None, :]]
+  is_valid = idx < n
+  if objective == "cycle":
+    # Index 0 gets a zero end cost so a single-node tour has length 0.
+    end_cost = jnp.where(idx == 0, 0.0, w[0])
+  else:
+    end_cost = jnp.zeros((size,), jnp.float32)
+  end_cost = jnp.where(is_valid, end_cost, 0.0)
+  both_valid = is_valid[:, None] & is_valid[None, :]
+  tail_row = jnp.where(is_valid[:, None], end_cost[:, None], end_cost[None, :])
+  return jnp.where(both_valid, w, tail_row)
+
+
+def _path_cost(w: jax.Array, t: jax.Array) -> jax.Array:
+  """Cost of visiting compact positions in order ``t``: (M,) -> ()."""
+  return jnp.sum(w[t[:-1], t[1:]])
+
+
+# ----------------------------------------------------------------------------
+# Local search: best improvement over 2-opt and Or-opt moves.
+#
+# A tour ``t`` (M,) holds compact indices by position; edge k joins positions
+# k and k + 1. Positions 0 and >= n never move. A move is named by a kind
+# (0: 2-opt; then Or-opt per segment length, forward and, for lengths > 1,
+# reversed) and two positions (i, j).
+
+
+def _move_deltas(pair, at_i, at_j, i, j, n):
+  """Cost change of every move kind at positions (i, j), invalid moves inf.
+
+  The same formulas serve a whole (M, M) grid of (i, j) and a single pair, so
+  the chosen move's kind is recomputed exactly as it was scored.
+
+  Args:
+    pair: pair(s, u) -> w[t[i + s], t[j + u]].
+    at_i: at_i(s, u) -> w[t[i + s], t[i + u]].
+    at_j: at_j(s, u) -> w[t[j + s], t[j + u]].
+    i, j: positions, broadcastable against the lookups.
+    n: () int32 number of valid nodes.
+
+  Returns:
+    List of arrays, one per move kind.
+  """
+  edge_i, edge_j = at_i(0, 1), at_j(0, 1)
+  # 2-opt: drop edges i < j, reverse positions i + 1 .. j.
+  two_opt = pair(0, 0) + pair(1, 1) - edge_i - edge_j
+  deltas = [jnp.where((i < j) & (j < n), two_opt, _INF)]
+  # Or-opt: move positions i .. i + L - 1 into edge j, outside the segment.
+  for seg in _OR_LENGTHS:
+    valid = ((i >= 1) & (i + seg - 1 <= n - 1) & (j <= n - 1)
+             & ((j <= i - 2) | (j >= i + seg)))
+    removal_gain = at_i(-1, 0) + at_i(seg - 1, seg) - at_i(-1, seg)
+    base = edge_j + removal_gain
+    forward = pair(0, 0) + pair(seg - 1, 1) - base
+    deltas.append(jnp.where(valid, forward, _INF))
+    if seg > 1:
+      backward = pair(seg - 1, 0) + pair(0, 1) - base
+      deltas.append(jnp.where(valid, backward, _INF))
+  return deltas
+
+
+def _best_move(w: jax.Array, t: jax.Array, n: jax.Array):
+  """Finds the best 2-opt or Or-opt move of a tour.
+
+  Args:
+    w: (M, M) symmetric working matrix.
+    t: (M,) int32 tour.
+    n: () int32 number of valid nodes.
+
+  Returns:
+    (delta, kind, i, j): the change of cost (float32, inf if no move is
+    valid), the move kind and its two positions.
+  """
+  size = t.shape[0]
+  shifted = lambda s: jnp.roll(t, -s)      # shifted(s)[a] = t[a + s]
+  # Two row gathers and a transpose (w is symmetric): cheaper on CPU than an
+  # elementwise 2-D gather.
+  grid_pair = lambda s, u: w[shifted(u)].T[shifted(s)]
+  grid_i = lambda s, u: w[shifted(s), shifted(u)][:, None]
+  grid_j = lambda s, u: w[shifted(s), shifted(u)][None, :]
+  pos = jnp.arange(size)
+  deltas = _move_deltas(grid_pair, grid_i, grid_j, pos[:, None], pos[None, :],
+                        n)
+  # One elementwise minimum over kinds, then plain reductions: XLA's CPU
+  # argmin (a variadic reduce) is several times slower than min.
+  best_any = functools.reduce(jnp.minimum, deltas).reshape(-1)
+  lowest = jnp.min(best_any)
+  flat = jnp.min(jnp.where(best_any == lowest, jnp.arange(size * size),
+                           size * size))
+  i, j = flat // size, flat % size
+
+  wrap = lambda a: t[a % size]
+  at_pair = lambda s, u: w[wrap(i + s), wrap(j + u)]
+  at_i = lambda s, u: w[wrap(i + s), wrap(i + u)]
+  at_j = lambda s, u: w[wrap(j + s), wrap(j + u)]
+  kind_deltas = jnp.stack(_move_deltas(at_pair, at_i, at_j, i, j, n))
+  kind = jnp.argmin(kind_deltas)
+  return kind_deltas[kind], kind, i, j
+
+
+def _move_source(kind: jax.Array, i: jax.Array, j: jax.Array,
+                 size: int) -> jax.Array:
+  """Source position of every position after a move (the move as a gather).
+
+  Args:
+    kind: () int32 move kind as returned by `_best_move`.
+    i, j: () int32 move positions.
+    size: M.
+
+  Returns:
+    (M,) int32 ``src`` such that the new tour is ``t[src]``.
+  """
+  k = jnp.arange(size)
+  sources = [jnp.where((k > i) & (k <= j), i + j + 1 - k, k)]
+  for seg in _OR_LENGTHS:
+    for reverse in ((False, True) if seg > 1 else (False,)):
+      def seg_node(off, seg=seg, reverse=reverse):
+        return i + seg - 1 - off if reverse else i + off
+      # Segment moves right, to after position j (j >= i + L).
+      right_shift = (k >= i) & (k <= j - seg)
+      right_seg = (k > j - seg) & (k <= j)
+      right = jnp.where(right_shift, k + seg,
+                        jnp.where(right_seg, seg_node(k - (j - seg + 1)), k))
+      # Segment moves left, to after position j (j <= i - 2).
+      left_seg = (k > j) & (k <= j + seg)
+      left_shift = (k > j + seg) & (k <= i + seg - 1)
+      left = jnp.where(left_seg, seg_node(k - j - 1),
+                       jnp.where(left_shift, k - seg, k))
+      sources.append(jnp.where(j > i, right, left))
+  return jnp.stack(sources)[kind]
+
+
+def _improve_once(w: jax.Array, t: jax.Array, n: jax.Array, tol: jax.Array):
+  """Applies the best move if it gains more than ``tol``.
+
+  Args:
+    w: (M, M) working matrix.
+    t: (M,) int32 tour.
+    n: () int32 number of valid nodes.
+    tol: () float32 least gain a move must make.
+
+  Returns:
+    (tour (M,) int32, improved () bool).
+  """
+  delta, kind, i, j = _best_move(w, t, n)
+  improved = delta < -tol
+  src = jnp.where(improved, _move_source(kind, i, j, t.shape[0]),
+                  jnp.arange(t.shape[0]))
+  return t[src], improved
+
+
+# ----------------------------------------------------------------------------
+# Construction, variation and selection.
+
+
+def _nearest_neighbour(w: jax.Array, n: jax.Array) -> jax.Array:
+  """Greedy nearest-neighbour tour from position 0 over valid indices.
+
+  Args:
+    w: (M, M) distances to follow (may be perturbed).
+    n: () int32 number of valid nodes.
+
+  Returns:
+    (M,) int32 tour; positions >= n hold their own index.
+  """
+  size = w.shape[0]
+  idx = jnp.arange(size)
+
+  def step(carry, s):
+    cur, visited = carry
+    nearest = jnp.argmin(jnp.where(visited | (idx >= n), _INF, w[cur]))
+    nxt = jnp.where(s < n, nearest, s).astype(jnp.int32)
+    return (nxt, visited | (idx == nxt)), nxt
+
+  start = (jnp.int32(0), idx == 0)
+  _, rest = jax.lax.scan(step, start, jnp.arange(1, size))
+  return jnp.concatenate([jnp.zeros((1,), jnp.int32), rest])
+
+
+def _noisy_matrix(key: jax.Array, w: jax.Array, noise: jax.Array) -> jax.Array:
+  """Symmetric multiplicative noise on w; entry (a, b) depends on (key, a, b).
+
+  Rows are drawn one key each: a 1-D draw's k-th value does not depend on its
+  length, so padding does not change the noise of valid entries.
+  """
+  size = w.shape[0]
+  rows = jax.vmap(
+      lambda a: jax.random.uniform(jax.random.fold_in(key, a), (size,)))(
+          jnp.arange(size))
+  sym = jnp.triu(rows) + jnp.triu(rows, 1).T
+  return w * (1.0 + noise * sym)
+
+
+def _double_bridge(draws: jax.Array, t: jax.Array, n: jax.Array,
+                   span: int) -> jax.Array:
+  """Swaps two adjacent random segments (each at most ``span`` long).
+
+  Args:
+    draws: (3,) U[0, 1) values choosing the first cut and the two lengths.
+    t: (M,) int32 tour.
+    n: () int32 number of valid nodes.
+    span: static longest segment.
+
+  Returns:
+    (M,) int32 kicked tour (unchanged when n < 4).
+  """
+  first = 1 + _draw_int(draws[0], jnp.maximum(n - 2, 1))
+  len_b = 1 + _draw_int(draws[1], span)
+  len_c = 1 + _draw_int(draws[2], span)
+  mid = jnp.minimum(first + len_b, n - 1)
+  end = jnp.minimum(mid + len_c, n)
+  k = jnp.arange(t.shape[0])
+  c_len = end - mid
+  src = jnp.where((k >= first) & (k < first + c_len), mid + (k - first),
+                  jnp.where((k >= first + c_len) & (k < end),
+                            first + (k - first - c_len), k))
+  src = jnp.where(n >= 4, src, k)
+  return t[src]
+
+
+def _draw_int(u: jax.Array, count: jax.Array) -> jax.Array:
+  """Maps U[0, 1) draws to integers in [0, count)."""
+  return jnp.minimum((u * count).astype(jnp.int32), count - 1)
+
+
+def _order_crossover(draws: jax.Array, mother: jax.Array, father: jax.Array,
+                     n: jax.Array) -> jax.Array:
+  """Order crossover on positions 1 .. n - 1.
+
+  The child keeps a random slice of ``mother`` in place and fills the other
+  positions with the remaining nodes in ``father``'s order.
+
+  Args:
+    draws: (2,) U[0, 1) values choosing the two cuts.
+    mother, father: (M,) int32 tours.
+    n: () int32 number of valid nodes.
+
+  Returns:
+    (M,) int32 child tour.
+  """
+  size = mother.shape[0]
+  inner = jnp.maximum(n - 1, 1)
+  a = 1 + _draw_int(draws[0], inner)
+  b = 1 + _draw_int(draws[1], inner)
+  lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+  k = jnp.arange(size)
+  where_in_mother = jnp.zeros((size,), jnp.int32).at[mother].set(k)
+  from_mother = (where_in_mother >= lo) & (where_in_mother <= hi)
+  keep = (k >= 1) & (k < n) & ~from_mother[father]
+  rank = jnp.cumsum(keep) - 1
+  target = jnp.where(1 + rank < lo, 1 + rank, 1 + rank + (hi - lo + 1))
+  target = jnp.where(keep, target, size)
+  child = mother.at[target].set(father, mode="drop")
+  return jnp.where(n >= 3, child, mother)
+
+
+def _tournament(draws: jax.Array, costs: jax.Array) -> jax.Array:
+  """Index of the cheapest of ``len(draws)`` uniformly drawn members.
+
+  Empty members (cost inf) never win; if only empty ones are drawn the best
+  member is taken.
+  """
+  picks = _draw_int(draws, costs.shape[0])
+  winner = picks[jnp.argmin(costs[picks])]
+  return jnp.where(jnp.isfinite(costs[winner]), winner, jnp.argmin(costs))
+
+
+def _admit(pop: jax.Array, pop_costs: jax.Array, tour: jax.Array,
+           cost: jax.Array, admit: jax.Array, tol: jax.Array):
+  """Replaces the worst member by ``tour`` if it is better and new.
+
+  A tour whose cost is within ``tol`` of a member's counts as that member, so
+  the population keeps distinct local optima. The best member is never
+  replaced (elitism).
+
+  Args:
+    pop: (P, M) int32 tours.
+    pop_costs: (P,) float32, inf for empty members.
+    tour: (M,) int32 candidate.
+    cost: () float32 its cost.
+    admit: () bool, False leaves the population unchanged.
+    tol: () float32.
+
+  Returns:
+    (pop, pop_costs) updated.
+  """
+  worst = jnp.argmax(pop_costs)
+  fresh = ~jnp.any(jnp.abs(pop_costs - cost) <= tol)
+  take = admit & fresh & (cost < pop_costs[worst])
+  replace = take & (jnp.arange(pop.shape[0]) == worst)
+  return (jnp.where(replace[:, None], tour[None, :], pop),
+          jnp.where(replace, cost, pop_costs))
+
+
+def _make_child(draws: jax.Array, pop: jax.Array, pop_costs: jax.Array,
+                n: jax.Array, config: TSPConfig) -> jax.Array:
+  """One offspring: order crossover of two parents and/or a kicked parent.
+
+  Args:
+    draws: (_NUM_DRAWS,) U[0, 1) values; one batch of draws per child keeps
+      the random-number work to one call per step.
+    pop: (P, M) int32 tours.
+    pop_costs: (P,) float32, inf for empty members.
+    n: () int32 number of valid nodes.
+    config: solver settings.
+
+  Returns:
+    (M,) int32 child tour (not yet improved).
+  """
+  k = config.tournament_size
+  mother = _tournament(draws[:k], pop_costs)
+  father = _tournament(draws[k:2 * k], pop_costs)
+  rest = draws[2 * k:]
+  use_cx = ((rest[0] < config.crossover_rate)
+            & (mother != father) & jnp.isfinite(pop_costs[father]))
+  child = jnp.where(use_cx,
+                    _order_crossover(rest[1:3], pop[mother], pop[father], n),
+                    pop[mother])
+  # A copy must be kicked or it would only repeat its parent.
+  use_kick = ~use_cx | (rest[3] < config.mutation_rate)
+  return jnp.where(use_kick,
+                   _double_bridge(rest[4:7], child, n, config.kick_span), child)
+
+
+def _num_draws(config: TSPConfig) -> int:
+  """U[0, 1) values `_make_child` consumes."""
+  return 2 * config.tournament_size + 7
+
+
+# ----------------------------------------------------------------------------
+# One instance, then the batch.
+
+
+def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
+               config: TSPConfig) -> jax.Array:
+  """Solves one instance; see `solve`.
+
+  Steady-state memetic GA: ``config.children`` tours are under local search
+  at once. Each step applies one best-improvement move to each; a tour with no
+  improving move is a local optimum, offered to the population, and its slot
+  restarts from a new child. No step waits for the slowest search.
+
+  Args:
+    dist: (N, N) distances.
+    mask: (N,) bool valid nodes.
+    key: PRNG key of this instance.
+    config: solver settings.
+
+  Returns:
+    (N,) int32 tour in original node indices, -1 padded.
+  """
+  num_nodes = dist.shape[0]
+  mask = mask.at[0].set(True)
+  n = jnp.sum(mask).astype(jnp.int32)
+  order = jnp.argsort(~mask, stable=True).astype(jnp.int32)
+  w = _working_matrix(dist, order, n, config.objective)
+  size = w.shape[0]
+  idx = jnp.arange(size)
+  valid_pair = (idx[:, None] < n) & (idx[None, :] < n)
+  tol = _REL_TOL * jnp.max(jnp.where(valid_pair, w, 0.0)) + 1e-30
+  path_cost = lambda t: _path_cost(w, t)
+
+  # Seeds: the plain nearest-neighbour tour and perturbed-distance variants.
+  seed_key, step_key = jax.random.split(key)
+  slot_ids = jnp.arange(config.children)
+  noise = jnp.where(slot_ids == 0, 0.0, config.init_noise)
+  seed = lambda s, eps: _nearest_neighbour(
+      _noisy_matrix(jax.random.fold_in(seed_key, s), w, eps), n)
+  slots = jax.vmap(seed)(slot_ids, noise)
+  pop = jnp.broadcast_to(slots[0], (config.population, size))
+  pop_costs = jnp.full((config.population,), _INF, jnp.float32)
+
+  def search(_, state):
+    slots, done = state
+    slots, improved = jax.vmap(lambda t: _improve_once(w, t, n, tol))(slots)
+    return slots, done | ~improved
+
+  def step(s, state):
+    slots, pop, pop_costs = state
+    slots, done = jax.lax.fori_loop(
+        0, config.moves_per_round, search,
+        (slots, jnp.zeros((config.children,), bool)))
+    # Offer the optima in turn, so two found in one round both compete.
+    for c in range(config.children):
+      pop, pop_costs = _admit(pop, pop_costs, slots[c], path_cost(slots[c]),
+                              done[c], tol)
+    draws = jax.random.uniform(jax.random.fold_in(step_key, s),
+                               (config.children, _num_draws(config)))
+    children = jax.vmap(_make_child, in_axes=(0, None, None, None, None))(
+        draws, pop, pop_costs, n, config)
+    slots = jnp.where(done[:, None], children, slots)
+    return slots, pop, pop_costs
+
+  rounds = -(-config.steps // config.moves_per_round)
+  slots, pop, pop_costs = jax.lax.fori_loop(0, rounds, step,
+                                            (slots, pop, pop_costs))
+  # Tours still under search count too: they are valid and may be the best.
+  tours = jnp.concatenate([pop, slots])
+  costs = jnp.concatenate([pop_costs, jax.vmap(path_cost)(slots)])
+  best = tours[jnp.argmin(costs)]
+  nodes = order[jnp.minimum(best[:num_nodes], num_nodes - 1)]
+  return jnp.where(idx[:num_nodes] < n, nodes, -1).astype(jnp.int32)
+
+
+def _instance_keys(key: jax.Array, batch: int) -> jax.Array:
+  """One key per instance: ``key`` itself when it is already a batch of keys."""
+  typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+  single = key.ndim == 0 if typed else key.ndim == 1
+  if not single:
+    return key
+  return jax.vmap(lambda b: jax.random.fold_in(key, b))(jnp.arange(batch))
+
+
+def solve(dist: jax.Array, mask: jax.Array, key: jax.Array,
+          config: TSPConfig = TSPConfig()) -> tuple[jax.Array, jax.Array]:
+  """Plans a short tour from node 0 through every valid node, per instance.
+
+  Jit-able with ``config`` static; one program serves the whole batch.
+
+  Args:
+    dist: (B, N, N) float32 symmetric non-negative distances. Rows and columns
+      of masked nodes are ignored.
+    mask: (B, N) bool valid nodes, any subset; node 0 is always taken as valid.
+    key: one PRNG key (instance b then uses ``fold_in(key, b)``) or (B,) keys
+      (instance b uses its own; its result then depends only on its own
+      ``dist``, ``mask`` and key, not on the batch or on extra masked nodes).
+    config: static solver settings; ``config.objective`` picks the open path
+      ("path") or closed tour ("cycle") length to minimise.
+
+  Returns:
+    tours: (B, N) int32, node 0 first, then every valid node once, then -1.
+    length: (B,) float32 objective length recomputed from ``dist``.
+  """
+  keys = _instance_keys(key, dist.shape[0])
+  # Chunks of instances keep the working set of the move scans in cache.
+  tours = jax.lax.map(
+      lambda args: _solve_one(*args, config), (dist, mask, keys),
+      batch_size=min(config.chunk, dist.shape[0]))
+  return tours, tour_length(dist, tours, mask.at[:, 0].set(True),
+                            config.objective)
+
+
+__all__ = ["TSPConfig", "config_for", "solve", "tour_length"]

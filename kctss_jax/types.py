@@ -1,0 +1,144 @@
+"""Shared types: scenarios, plans and configs.
+
+Every other module imports this one; this one imports nothing of ours.
+Array fields carry their shape in a trailing comment. A batched value has the
+batch axis ``B`` first on every field.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import chex
+
+
+@chex.dataclass
+class Scenario:
+  """One search scenario (or a batch of them, batch axis first).
+
+  Padding is explicit: padded agents have ``agent_mask`` False, padded cells
+  are blocked (``free`` False) and carry prior 0.
+  """
+  free: chex.Array        # (H, W) bool, True where robots may go and the target may be
+  prior: chex.Array       # (H, W) float32, target probability per cell, in [0, 1]
+  agents_xy: chex.Array   # (K, 2) float32, start positions (x, y) in metres
+  speed_mps: chex.Array   # (K,) float32, > 0
+  fov_m: chex.Array       # (K,) float32, side of the square FoV, > 0
+  agent_mask: chex.Array  # (K,) bool, True for real (live) agents
+  cell_size: chex.Array   # () float32, metres per cell
+
+  @classmethod
+  def from_grid(cls, free, agents_xy, speed_mps, fov_m, *, cell_size=1.0,
+                prior=None) -> "Scenario":
+    """Builds and validates one scenario from numpy arrays.
+
+    Args:
+      free: (H, W) bool, True where robots may go and the target may be.
+      agents_xy: (K, 2) agent start positions (x, y) in metres.
+      speed_mps: (K,) agent speeds in m/s, > 0.
+      fov_m: (K,) side of each agent's square FoV in metres, > 0.
+      cell_size: metres per grid cell, > 0.
+      prior: (H, W) target probability in [0, 1]; default 0.5 on free cells.
+
+    Returns:
+      A validated `Scenario`.
+
+    Raises:
+      ValueError: naming the field and the bad value.
+    """
+    from kctss_jax import scenario as _scenario  # pylint: disable=g-import-not-at-top
+    return _scenario.from_grid(free, agents_xy, speed_mps, fov_m,
+                               cell_size=cell_size, prior=prior)
+
+
+@chex.dataclass
+class Plan:
+  """The output of the planner, batch axis first when batched."""
+  waypoints: chex.Array        # (W, 2) float32 metres (x, y); padding 0
+  waypoint_mask: chex.Array    # (W,) bool
+  assignment: chex.Array       # (W,) int32 agent index, -1 for padding
+  routes: chex.Array           # (K, R) int32 waypoint indices in visiting order, -1 padding
+  route_length_m: chex.Array   # (K,) float32 open-path length from the start, geodesic
+  makespan_s: chex.Array       # () float32 max over agents of route_length_m / speed_mps
+  waf: chex.Array              # () float32 waypoint allocation factor (allocated area)
+  allocated_area_m2: chex.Array  # (K,) float32 area of uncertain cells allocated to each agent
+  eta: chex.Array              # (K,) float32 competency weights used by the clustering
+  reversed_route: chex.Array   # (K,) bool, True where path selection chose the reverse traversal
+
+
+# --- TSPConfig begin
+@dataclasses.dataclass(frozen=True)
+class TSPConfig:
+  """Static settings of the memetic GA TSP solver (hashable, jit-static).
+
+  Attributes:
+    objective: "path" minimises the open path from node 0 (no return edge);
+      "cycle" the closed tour back to node 0.
+    population: distinct local optima kept per instance (the GA population).
+    children: tours under local search at once per instance; each one that
+      reaches a local optimum is offered to the population and replaced by a
+      new child.
+    steps: local-search moves per child slot, the main effort knob.
+    moves_per_round: moves between two population updates; a slot whose
+      search ends inside a round idles until the round ends.
+    tournament_size: members drawn per parent selection.
+    crossover_rate: chance that a child is an order crossover of two parents
+      (otherwise it is a kicked copy of one).
+    mutation_rate: chance that a crossover child is also kicked.
+    kick_span: longest segment swapped by the double-bridge kick.
+    init_noise: relative distance noise of the nearest-neighbour seeds
+      (slot 0 starts from the plain nearest-neighbour tour).
+    chunk: instances solved together by one vectorised program; small chunks
+      keep the move scans in cache.
+  """
+  objective: Literal["path", "cycle"] = "path"
+  population: int = 6
+  children: int = 4
+  steps: int = 128
+  moves_per_round: int = 2
+  tournament_size: int = 2
+  crossover_rate: float = 0.3
+  mutation_rate: float = 0.3
+  kick_span: int = 16
+  init_noise: float = 0.3
+  chunk: int = 16
+# --- TSPConfig end
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+  """Static settings of the planner (hashable, jit-static).
+
+  Attributes:
+    entropy_threshold: a cell is uncertain (needs a waypoint) when its entropy
+      in nats is above this.
+    cluster_iters: maximum k-means iterations (the paper's MAXLOOP).
+    cluster_tol: stop when the clustering cost changes by less than this.
+    min_points: an agent with fewer assigned waypoints than this gets a fresh
+      centroid (the paper's rule for robots that start close together).
+    use_competency: False gives eta = 1 for every agent (the paper's
+      "without coverage competency" baseline).
+    max_los_cells: longest straight segment, in cells, tested for line of
+      sight between two waypoints; longer hops go through other waypoints.
+    horizon_waypoints: waypoints at the start of each candidate path whose
+      FoV is scored by the information gain.
+    travel_cost_per_s: weight of travel time (s) against information gain
+      (nats) in the team utility.
+    exhaustive_max_agents: teams up to this size choose directions
+      exhaustively; larger teams use coordinate ascent.
+    ascent_sweeps: coordinate-ascent sweeps over the agents.
+    max_waypoints: static waypoint capacity; None picks it from the batch.
+    tsp: settings of the TSP solver.
+  """
+  entropy_threshold: float = 0.1
+  cluster_iters: int = 50
+  cluster_tol: float = 1e-3
+  min_points: int = 1
+  use_competency: bool = True
+  max_los_cells: int = 24
+  horizon_waypoints: int = 8
+  travel_cost_per_s: float = 1.0
+  exhaustive_max_agents: int = 8
+  ascent_sweeps: int = 3
+  max_waypoints: int | None = None
+  tsp: TSPConfig = dataclasses.field(default_factory=TSPConfig)

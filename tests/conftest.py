@@ -1,0 +1,40 @@
+"""Shared test helpers: small random maps and plain numpy references."""
+import os
+
+# Tests run on the CPU; keep XLA from grabbing every core's worth of threads
+# per process when pytest runs several.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import numpy as np
+import pytest
+
+
+def random_free_grid(rng: np.random.Generator, height: int, width: int,
+                     density: float) -> np.ndarray:
+  """Random obstacles cell by cell plus a few rectangles."""
+  free = rng.random((height, width)) >= density
+  for _ in range(rng.integers(0, 3)):
+    r0, c0 = rng.integers(0, height), rng.integers(0, width)
+    free[r0:r0 + rng.integers(1, 4), c0:c0 + rng.integers(1, 4)] = False
+  return free
+
+
+def reachable_from(free: np.ndarray, starts_rc) -> np.ndarray:
+  """4-connected flood fill (numpy reference)."""
+  seen = np.zeros_like(free)
+  stack = [tuple(s) for s in starts_rc if free[tuple(s)]]
+  for s in stack:
+    seen[s] = True
+  while stack:
+    r, c = stack.pop()
+    for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+      if 0 <= nr < free.shape[0] and 0 <= nc < free.shape[1] and free[nr, nc] \
+          and not seen[nr, nc]:
+        seen[nr, nc] = True
+        stack.append((nr, nc))
+  return seen
+
+
+@pytest.fixture
+def rng():
+  return np.random.default_rng(0)

@@ -1,0 +1,88 @@
+"""Scenario building, validation, padding and stacking."""
+import numpy as np
+import pytest
+
+import kctss_jax
+from kctss_jax import scenario as scenario_lib
+
+
+def _ok_inputs():
+  free = np.ones((6, 8), bool)
+  free[2, 3] = False
+  xy = np.array([[0.5, 0.5], [7.5, 5.5]])
+  return free, xy, np.array([1.0, 2.0]), np.array([3.0, 5.0])
+
+
+def test_from_grid_defaults():
+  free, xy, speed, fov = _ok_inputs()
+  s = kctss_jax.Scenario.from_grid(free, xy, speed, fov)
+  assert s.free.shape == (6, 8) and s.agents_xy.shape == (2, 2)
+  assert float(s.prior[0, 0]) == 0.5 and float(s.prior[2, 3]) == 0.0
+  assert bool(s.agent_mask.all()) and float(s.cell_size) == 1.0
+
+
+@pytest.mark.parametrize("change, field, fragment", [
+    (dict(free=np.ones((3, 3, 3), bool)), "free", "2-D"),
+    (dict(free=np.zeros((6, 8), bool)), "free", "no free cell"),
+    (dict(free=np.full((6, 8), 0.5)), "free", "dtype"),
+    (dict(free=np.full((6, 8), 2)), "free", "only 0 and 1"),
+    (dict(agents_xy=np.zeros((0, 2))), "agents_xy", "empty"),
+    (dict(agents_xy=np.array([[0.5, 0.5, 0.5]])), "agents_xy", "shape"),
+    (dict(agents_xy=np.array([[0.5, np.nan], [1.5, 1.5]])), "agents_xy", "finite"),
+    (dict(agents_xy=np.array([[0.5, 0.5], [8.5, 0.5]])), "agents_xy", "outside"),
+    (dict(agents_xy=np.array([[0.5, 0.5], [-0.1, 0.5]])), "agents_xy", "outside"),
+    (dict(agents_xy=np.array([[0.5, 0.5], [3.5, 2.5]])), "agents_xy", "blocked"),
+    (dict(speed_mps=np.array([1.0, 0.0])), "speed_mps", "> 0"),
+    (dict(speed_mps=np.array([1.0, -2.0])), "speed_mps", "-2"),
+    (dict(speed_mps=np.array([1.0, np.inf])), "speed_mps", "finite"),
+    (dict(speed_mps=np.array([1.0])), "speed_mps", "shape"),
+    (dict(fov_m=np.array([0.0, 1.0])), "fov_m", "> 0"),
+    (dict(fov_m=np.array(["a", "b"])), "fov_m", "dtype"),
+    (dict(prior=np.full((6, 8), 1.5)), "prior", "[0, 1]"),
+    (dict(prior=np.full((6, 8), np.nan)), "prior", "finite"),
+    (dict(prior=np.full((5, 8), 0.5)), "prior", "shape"),
+    (dict(cell_size=0.0), "cell_size", "> 0"),
+    (dict(cell_size=np.nan), "cell_size", "finite"),
+])
+def test_bad_input_names_field_and_value(change, field, fragment):
+  free, xy, speed, fov = _ok_inputs()
+  kwargs = dict(free=free, agents_xy=xy, speed_mps=speed, fov_m=fov)
+  kwargs.update(change)
+  with pytest.raises(ValueError) as info:
+    kctss_jax.Scenario.from_grid(kwargs.pop("free"), kwargs.pop("agents_xy"),
+                                 kwargs.pop("speed_mps"), kwargs.pop("fov_m"),
+                                 **kwargs)
+  message = str(info.value)
+  assert message.startswith(field + ":"), message
+  assert fragment in message, message
+
+
+def test_stack_pads_cells_and_agents():
+  a = kctss_jax.Scenario.from_grid(np.ones((4, 5), bool), [[0.5, 0.5]], [1.0], [1.0])
+  free, xy, speed, fov = _ok_inputs()
+  b = kctss_jax.Scenario.from_grid(free, xy, speed, fov)
+  batch = kctss_jax.stack([a, b])
+  assert batch.free.shape == (2, 6, 8)
+  assert batch.agents_xy.shape == (2, 2, 2)
+  np.testing.assert_array_equal(np.asarray(batch.agent_mask), [[1, 0], [1, 1]])
+  assert not np.asarray(batch.free)[0, 4:, :].any()
+  assert not np.asarray(batch.free)[0, :, 5:].any()
+  assert float(np.asarray(batch.prior)[0, 5, 7]) == 0.0
+  bucket = kctss_jax.stack([a, b], pad_to=(8, 8, 4))
+  assert bucket.free.shape == (2, 8, 8) and bucket.speed_mps.shape == (2, 4)
+  with pytest.raises(ValueError, match="pad_to"):
+    kctss_jax.stack([a, b], pad_to=(5, 8, 4))
+  with pytest.raises(ValueError, match="scenarios"):
+    kctss_jax.stack([])
+  rows = kctss_jax.unstack(bucket)
+  assert len(rows) == 2 and rows[1].free.shape == (8, 8)
+
+
+def test_random_scenario_is_valid_and_connected():
+  rng = np.random.default_rng(3)
+  for _ in range(5):
+    s = scenario_lib.random_scenario(rng, height=30, width=25, num_agents=6)
+    free = np.asarray(s.free)
+    region = scenario_lib.largest_region(free)
+    cells = np.floor(np.asarray(s.agents_xy)[:, ::-1]).astype(int)
+    assert all(region[r, c] for r, c in cells)

@@ -1,0 +1,182 @@
+"""Tests of the batched memetic-GA TSP solver against plain numpy references."""
+import itertools
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from kctss_jax import tsp
+from kctss_jax.types import TSPConfig
+
+BATCH, NODES = 6, 7
+# Small effort: enough for 7 nodes, cheap to compile and run.
+_SMALL = dict(population=4, children=2, steps=24, moves_per_round=1,
+              kick_span=3, chunk=8)
+TRACES = {"path": 0, "cycle": 0}
+
+
+def _counted(objective):
+  config = TSPConfig(objective=objective, **_SMALL)
+
+  def run(dist, mask, key):
+    TRACES[objective] += 1  # runs once per trace, not per call
+    return tsp.solve(dist, mask, key, config)
+  return jax.jit(run)
+
+
+SOLVE = {"path": _counted("path"), "cycle": _counted("cycle")}
+
+
+def random_instances(rng, batch, nodes):
+  points = rng.random((batch, nodes, 2))
+  diff = points[:, :, None, :] - points[:, None, :, :]
+  return np.sqrt((diff**2).sum(-1)).astype(np.float32)
+
+
+def random_masks(rng, batch, nodes):
+  mask = rng.random((batch, nodes)) < 0.7
+  mask[:, 0] = True
+  return mask
+
+
+def reference_length(dist, tour, objective):
+  """Length of a node list (no padding) by plain summation."""
+  hops = sum(float(dist[a, b]) for a, b in zip(tour[:-1], tour[1:]))
+  if objective == "cycle" and len(tour) > 1:
+    hops += float(dist[tour[-1], tour[0]])
+  return hops
+
+
+def brute_force(dist, mask, objective):
+  """Optimal length over all orders of the valid nodes after node 0."""
+  others = [v for v in np.flatnonzero(mask) if v != 0]
+  return min(reference_length(dist, [0, *order], objective)
+             for order in itertools.permutations(others))
+
+
+def check_tour(tour, mask):
+  valid = np.flatnonzero(mask).tolist()
+  count = len(valid)
+  assert tour[0] == 0
+  assert sorted(tour[:count].tolist()) == valid
+  assert (tour[count:] == -1).all()
+
+
+@pytest.mark.parametrize("objective", ["path", "cycle"])
+def test_reaches_optimum_on_tiny_instances(objective):
+  rng = np.random.default_rng(1)
+  dist = random_instances(rng, BATCH, NODES)
+  mask = np.ones((BATCH, NODES), bool)
+  mask[-2:] = random_masks(rng, 2, NODES)  # non-prefix subsets too
+  tours, length = SOLVE[objective](dist, mask, jax.random.key(0))
+  for b in range(BATCH):
+    check_tour(np.asarray(tours[b]), mask[b])
+    np.testing.assert_allclose(length[b], brute_force(dist[b], mask[b],
+                                                      objective), rtol=1e-5)
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1),
+       objective=st.sampled_from(["path", "cycle"]))
+def test_tours_are_permutations_and_lengths_match(seed, objective):
+  rng = np.random.default_rng(seed)
+  dist = random_instances(rng, BATCH, NODES)
+  mask = random_masks(rng, BATCH, NODES)
+  # Masked rows and columns hold junk that must be ignored.
+  junk = rng.random((BATCH, NODES, NODES)).astype(np.float32) * 100.0
+  dist = np.where(mask[:, :, None] & mask[:, None, :], dist, junk)
+  tours, length = SOLVE[objective](dist, mask, jax.random.key(seed))
+  tours = np.asarray(tours)
+  for b in range(BATCH):
+    check_tour(tours[b], mask[b])
+    tour = tours[b][tours[b] >= 0].tolist()
+    np.testing.assert_allclose(length[b],
+                               reference_length(dist[b], tour, objective),
+                               rtol=1e-5)
+
+
+def test_deterministic_for_same_key():
+  rng = np.random.default_rng(2)
+  dist = random_instances(rng, BATCH, NODES)
+  mask = random_masks(rng, BATCH, NODES)
+  first = SOLVE["path"](dist, mask, jax.random.key(5))
+  second = SOLVE["path"](dist, mask, jax.random.key(5))
+  np.testing.assert_array_equal(first[0], second[0])
+  np.testing.assert_array_equal(first[1], second[1])
+
+
+def test_no_retrace_for_same_shapes():
+  rng = np.random.default_rng(3)
+  SOLVE["path"](random_instances(rng, BATCH, NODES),
+                random_masks(rng, BATCH, NODES), jax.random.key(0))
+  before = TRACES["path"]
+  for seed in range(3):
+    SOLVE["path"](random_instances(rng, BATCH, NODES),
+                  random_masks(rng, BATCH, NODES), jax.random.key(seed))
+  assert TRACES["path"] == before == 1
+
+
+def test_same_result_alone_and_in_padded_batch():
+  rng = np.random.default_rng(4)
+  config = TSPConfig(objective="path", **_SMALL)
+  solve = jax.jit(tsp.solve, static_argnums=3)
+  nodes, padded = 8, 11
+  dist = random_instances(rng, 1, nodes)[0]
+  mask = np.ones(nodes, bool)
+  mask[[2, 5]] = False
+  key = jax.random.key(9)
+  alone_tour, alone_len = solve(dist[None], mask[None], key[None], config)
+
+  # The same instance at batch index 1, with 3 extra masked nodes spread
+  # among its own, next to other random instances.
+  place = np.array([0, 1, 2, 4, 5, 6, 8, 10])       # where node v lands
+  big = random_instances(rng, 3, padded)
+  big_mask = random_masks(rng, 3, padded)
+  big[1] = rng.random((padded, padded)) * 50.0
+  big[1][np.ix_(place, place)] = dist
+  big_mask[1] = False
+  big_mask[1][place] = mask
+  others = jax.random.split(jax.random.key(1), 3)
+  key_data = np.array(jax.random.key_data(others))
+  key_data[1] = np.asarray(jax.random.key_data(key))
+  keys = jax.random.wrap_key_data(key_data)
+  tours, lengths = solve(big, big_mask, keys, config)
+
+  mapped = np.where(alone_tour[0] >= 0, place[np.maximum(alone_tour[0], 0)],
+                    -1)
+  count = mask.sum()
+  np.testing.assert_array_equal(np.asarray(tours[1][:count]), mapped[:count])
+  assert (np.asarray(tours[1][count:]) == -1).all()
+  np.testing.assert_allclose(lengths[1], alone_len[0], rtol=1e-6)
+
+
+def test_path_not_longer_than_cycle_of_same_tour():
+  rng = np.random.default_rng(5)
+  dist = random_instances(rng, BATCH, NODES)
+  mask = random_masks(rng, BATCH, NODES)
+  tours, path_len = SOLVE["path"](dist, mask, jax.random.key(0))
+  cycle_of_same = tsp.tour_length(dist, tours, mask, "cycle")
+  assert (np.asarray(path_len) <= np.asarray(cycle_of_same) + 1e-6).all()
+  # The cycle solver's tours, measured as paths, cannot beat the path optimum.
+  cycle_tours, cycle_len = SOLVE["cycle"](dist, mask, jax.random.key(0))
+  as_path = tsp.tour_length(dist, cycle_tours, mask, "path")
+  assert (np.asarray(path_len) <= np.asarray(as_path) + 1e-5).all()
+  assert (np.asarray(as_path) <= np.asarray(cycle_len) + 1e-6).all()
+
+
+def test_tour_length_on_a_known_square():
+  # Unit square 0-1-2-3: open path 3, closed tour 4; node 4 is padding.
+  corners = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [9, 9]], np.float32)
+  dist = np.linalg.norm(corners[:, None] - corners[None], axis=-1)[None]
+  tours = np.array([[0, 1, 2, 3, -1]], np.int32)
+  mask = np.array([[True, True, True, True, False]])
+  np.testing.assert_allclose(tsp.tour_length(dist, tours, mask, "path"), [3.0])
+  np.testing.assert_allclose(tsp.tour_length(dist, tours, mask, "cycle"),
+                             [4.0])
+
+
+def test_config_for_grows_with_size():
+  small, large = tsp.config_for(16), tsp.config_for(128, "cycle")
+  assert large.objective == "cycle" and small.objective == "path"
+  assert large.steps * large.children >= small.steps * small.children

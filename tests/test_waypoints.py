@@ -1,0 +1,133 @@
+"""Waypoint generation (Algorithm 2) against a plain sequential reference."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from conftest import random_free_grid, reachable_from
+from kctss_jax import waypoints
+
+
+def sequential_waypoints(targets: np.ndarray, candidates: np.ndarray,
+                         radius: int) -> np.ndarray:
+  """Plain sequential Algorithm 2: scan the cells; at each target cell not yet
+  covered, build the unit-FoV square of unknown cells that starts at it and put
+  the waypoint at the square's centre (or, if that cell cannot hold one, at the
+  candidate cell of the square that covers most of its uncovered targets)."""
+  h, w = targets.shape
+  covered = np.zeros_like(targets)
+  is_wp = np.zeros_like(targets)
+  for r in range(h):
+    for c in range(w):
+      if not targets[r, c] or covered[r, c]:
+        continue
+      # Cells of the square whose FoV still sees (r, c).
+      square = [(rr, cc) for rr in range(r, min(r + radius + 1, h))
+                for cc in range(max(c - radius, 0), min(c + radius + 1, w))]
+      def gain(p):
+        rr, cc = p
+        win = (slice(max(rr - radius, 0), rr + radius + 1),
+               slice(max(cc - radius, 0), cc + radius + 1))
+        return int((targets[win] & ~covered[win]).sum())
+      centre = (min(r + radius, h - 1), c)
+      if candidates[centre] and not is_wp[centre] and gain(centre) > 0:
+        pick = centre
+      else:
+        options = [p for p in square if candidates[p] and not is_wp[p]]
+        pick = max(options, key=gain)
+      is_wp[pick] = True
+      rr, cc = pick
+      covered[max(rr - radius, 0):rr + radius + 1,
+              max(cc - radius, 0):cc + radius + 1] = True
+      covered &= targets
+  return is_wp
+
+
+def chebyshev_covered(is_wp: np.ndarray, radius: int) -> np.ndarray:
+  h, w = is_wp.shape
+  out = np.zeros_like(is_wp)
+  for r, c in np.argwhere(is_wp):
+    out[max(r - radius, 0):r + radius + 1, max(c - radius, 0):c + radius + 1] = True
+  return out
+
+
+def test_box_sum_matches_numpy(rng):
+  values = rng.integers(0, 3, size=(9, 13)).astype(np.int32)
+  for radius in range(4):
+    got = np.asarray(waypoints.box_sum(jnp.asarray(values), jnp.int32(radius)))
+    want = np.zeros_like(values)
+    for r in range(9):
+      for c in range(13):
+        want[r, c] = values[max(r - radius, 0):r + radius + 1,
+                            max(c - radius, 0):c + radius + 1].sum()
+    np.testing.assert_array_equal(got, want)
+
+
+def test_unit_radius_uses_smallest_live_fov():
+  fov = jnp.array([5.0, 3.0, 1.0])
+  mask = jnp.array([True, True, False])
+  assert int(waypoints.unit_radius_cells(fov, mask, jnp.float32(1.0))) == 1
+  assert int(waypoints.unit_radius_cells(fov, jnp.ones(3, bool), jnp.float32(1.0))) == 0
+  # A FoV of 4 cells sees the closed square, i.e. 2 cells each side.
+  assert int(waypoints.unit_radius_cells(jnp.array([4.0]), jnp.ones(1, bool),
+                                         jnp.float32(1.0))) == 2
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), height=st.integers(1, 24),
+       width=st.integers(1, 24), radius=st.integers(0, 3),
+       density=st.floats(0.0, 0.45))
+def test_coverage_and_count_against_reference(seed, height, width, radius, density):
+  rng = np.random.default_rng(seed)
+  free = random_free_grid(rng, height, width, density)
+  if not free.any():
+    return
+  start = tuple(np.argwhere(free)[rng.integers(0, free.sum())])
+  reach = reachable_from(free, [start])
+  # Uncertain everywhere except where FoV-sized squares were already seen.
+  uncertain = np.ones(free.shape, bool)
+  for _ in range(rng.integers(0, 4)):
+    r0, c0 = rng.integers(0, height), rng.integers(0, width)
+    side = 2 * rng.integers(0, 4) + 1
+    uncertain[r0:r0 + side, c0:c0 + side] = False
+  targets = reach & uncertain
+  result = jax.jit(waypoints.generate)(jnp.asarray(targets), jnp.asarray(reach),
+                                       jnp.int32(radius))
+  is_wp = np.asarray(result.is_waypoint)
+  # Every waypoint on a free, reachable cell.
+  assert not (is_wp & ~reach).any()
+  # Every target cell inside the unit FoV of some waypoint.
+  assert not (targets & ~chebyshev_covered(is_wp, radius)).any()
+  np.testing.assert_array_equal(np.asarray(result.covered), targets)
+  assert int(result.count) == is_wp.sum()
+  ref = sequential_waypoints(targets, reach, radius)
+  assert not (targets & ~chebyshev_covered(ref, radius)).any()
+  assert is_wp.sum() <= 1.25 * ref.sum() + 1e-9
+
+
+def test_open_map_is_one_waypoint_per_tile():
+  free = np.ones((15, 10), bool)
+  result = waypoints.generate(jnp.asarray(free), jnp.asarray(free), jnp.int32(2))
+  is_wp = np.asarray(result.is_waypoint)
+  assert is_wp.sum() == 3 * 2
+  assert is_wp[2, 2] and is_wp[7, 7] and is_wp[12, 2]
+  assert int(result.passes) == 1
+
+
+def test_compact_lists_waypoints_in_raster_order():
+  is_wp = np.zeros((4, 5), bool)
+  is_wp[0, 3] = is_wp[2, 1] = is_wp[3, 4] = True
+  rc, mask = waypoints.compact(jnp.asarray(is_wp), 6)
+  np.testing.assert_array_equal(np.asarray(mask), [1, 1, 1, 0, 0, 0])
+  np.testing.assert_array_equal(np.asarray(rc)[:3], [[0, 3], [2, 1], [3, 4]])
+
+
+def test_allocated_area_sums_to_covered_area(rng):
+  free = random_free_grid(rng, 20, 17, 0.2)
+  targets = free & (rng.random(free.shape) < 0.9)
+  result = waypoints.generate(jnp.asarray(targets), jnp.asarray(free), jnp.int32(1))
+  rc, mask = waypoints.compact(result.is_waypoint, 200)
+  area = waypoints.allocated_area(result.is_waypoint, result.covered,
+                                  result.radius, rc, mask, jnp.float32(2.0))
+  np.testing.assert_allclose(float(area.sum()), targets.sum() * 4.0, rtol=1e-5)
+  assert float(area[~np.asarray(mask)].sum()) == 0.0
