@@ -36,8 +36,11 @@ from kctss_jax import waypoints
 from kctss_jax.scenario import is_batched, stack
 from kctss_jax.types import Plan, PlannerConfig, Scenario
 
-# Cluster sizes (nodes, start included) are padded up to one of these.
-_MIN_BUCKET = 8
+# Cluster sizes (nodes, start included) are padded up to one of these: steps
+# of about 1.5x keep the padding (which the local search pays for at N^2 per
+# move) below a half while the number of compiled sizes stays small.
+_NODE_BUCKETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768,
+                 1024, 1536, 2048)
 
 # Trace counters per stage, read by the tests to check compile-once behaviour.
 TRACE_COUNTS: dict[str, int] = {}
@@ -47,9 +50,17 @@ def _count_trace(name: str):
   TRACE_COUNTS[name] = TRACE_COUNTS.get(name, 0) + 1
 
 
-def _bucket(n: int) -> int:
-  """Smallest power of two >= n (and >= _MIN_BUCKET)."""
-  return max(_MIN_BUCKET, 1 << max(0, math.ceil(math.log2(max(n, 1)))))
+def _pow2(n: int) -> int:
+  """Smallest power of two >= n."""
+  return 1 << max(0, math.ceil(math.log2(max(n, 1))))
+
+
+def _node_bucket(n: int) -> int:
+  """Smallest node bucket >= n (powers of two past the table)."""
+  for size in _NODE_BUCKETS:
+    if size >= n:
+      return size
+  return _pow2(n)
 
 
 def _start_cells(scenario: Scenario) -> chex.Array:
@@ -80,7 +91,9 @@ def _coverage_one(scenario: Scenario, entropy_threshold: float) -> _Coverage:
 @functools.partial(jax.jit, static_argnames="entropy_threshold")
 def _stage_coverage(batch: Scenario, entropy_threshold: float) -> _Coverage:
   _count_trace("coverage")
-  return jax.vmap(lambda s: _coverage_one(s, entropy_threshold))(batch)
+  # One scenario at a time: a vmapped distance sweep walks B times the memory
+  # per step and ran 2-4x slower per scenario on a CPU.
+  return jax.lax.map(lambda s: _coverage_one(s, entropy_threshold), batch)
 
 
 # ---------------------------------------------------------------- stage 2
@@ -103,7 +116,10 @@ class _Allocation:
 def _allocate_one(scenario: Scenario, cov: _Coverage, eta_override,
                   capacity: int, config: PlannerConfig) -> _Allocation:
   rc, mask = waypoints.compact(cov.wp.is_waypoint, capacity)
-  start_dist = cov.fields[:, rc[:, 0], rc[:, 1]]
+  # Fields run from the start cell's centre; the agent may sit off-centre.
+  start_cell_xy = (_start_cells(scenario)[:, ::-1].astype(jnp.float32) + 0.5) * scenario.cell_size
+  to_centre = jnp.linalg.norm(scenario.agents_xy - start_cell_xy, axis=-1)
+  start_dist = cov.fields[:, rc[:, 0], rc[:, 1]] + to_centre[:, None]
   reach = jnp.isfinite(start_dist).T & mask[:, None]
   eta_paper = clustering.competency(scenario.speed_mps, scenario.fov_m,
                                     scenario.agent_mask)
@@ -201,7 +217,9 @@ def _stage_tsp(batch, alloc, agents, keys, num_nodes, config):
   idx, node_mask, dist, cluster_keys = jax.vmap(one_scenario)(batch, alloc, agents, keys)
   b = agents.shape[0]
   flat = lambda x: x.reshape((b * num_slots,) + x.shape[2:])
-  tours, _ = tsp.solve(flat(dist), flat(node_mask), flat(cluster_keys), config.tsp)
+  tsp_config = config.tsp or tsp.config_for(num_nodes, config.tsp_objective)
+  tsp_config = dataclasses.replace(tsp_config, objective=config.tsp_objective)
+  tours, _ = tsp.solve(flat(dist), flat(node_mask), flat(cluster_keys), tsp_config)
   fwd, rev = jax.vmap(_route_lengths)(flat(dist), tours, flat(node_mask))
   unflat = lambda x: x.reshape((b, num_slots) + x.shape[1:])
   # Tour node j >= 1 is the cluster's waypoint idx[j - 1].
@@ -313,20 +331,20 @@ def plan_batch(batch: Scenario, key: chex.Array,
                        f"than the {most} waypoints a scenario needs")
     capacity = config.max_waypoints
   else:
-    capacity = _bucket(max(most, 1))
+    capacity = max(16, _pow2(most))
   alloc = _stage_allocate(batch, cov, eta, capacity, config)
   del cov
 
   sizes = np.asarray(alloc.sizes)                       # (B, K)
   live = np.asarray(batch.agent_mask)
-  buckets = np.where(live, [[_bucket(n + 1) for n in row] for row in sizes], 0)
+  buckets = np.where(live, [[_node_bucket(n + 1) for n in row] for row in sizes], 0)
   route_len = max(int(buckets.max()) - 1, 1)
   routes = np.full((b, num_agents, route_len), -1, np.int32)
   fwd = np.zeros((b, num_agents), np.float32)
   rev = np.zeros((b, num_agents), np.float32)
   for num_nodes in sorted(set(buckets[live].tolist())):
     members = [np.flatnonzero(buckets[i] == num_nodes) for i in range(b)]
-    slots = _bucket(max(len(m) for m in members))
+    slots = _pow2(max(len(m) for m in members))
     agents = np.full((b, slots), -1, np.int32)
     for i, m in enumerate(members):
       agents[i, :len(m)] = m

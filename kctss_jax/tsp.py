@@ -10,14 +10,14 @@ instance is solved by the same fixed-shape program, vmapped over the batch:
 2. Both objectives become a Hamiltonian path with two fixed ends: node 0 at
    position 0 and a tail slot after the last valid node. The tail costs 0 to
    reach for an open path and ``dist[0, j]`` for a closed cycle.
-3. A population is seeded with nearest-neighbour tours (the first exact, the
-   rest on randomly perturbed distances) and improved by best-improvement local
-   search over 2-opt and Or-opt moves (segments of 1 to 3 nodes, either way
-   round).
-4. Each generation, tournament-selected parents produce children by order
-   crossover (OX) and/or a local double-bridge kick; each child is improved by
-   local search and the best distinct tours of parents and children survive
-   (elitism: the best tour is never lost).
+3. A few child slots start from nearest-neighbour tours (the first exact,
+   the rest on randomly perturbed distances) and are improved by
+   best-improvement local search over 2-opt and Or-opt moves (segments of 1 to
+   3 nodes, either way round).
+4. Steady-state GA: a slot whose tour reaches a local optimum offers it to the
+   population (it replaces the worst member if better and distinct, so the
+   best is never lost) and restarts from a new child: an order crossover (OX)
+   of two tournament-selected parents and/or a short double-bridge kick.
 """
 from __future__ import annotations
 
@@ -50,11 +50,11 @@ def config_for(n: int, objective: Literal["path", "cycle"] = "path"
     A `TSPConfig` whose effort grows with ``n``.
   """
   if n <= 16:
-    return TSPConfig(objective=objective, steps=32, kick_span=6)
+    return TSPConfig(objective=objective, steps=24, kick_span=6)
   if n <= 32:
     return TSPConfig(objective=objective, steps=96, kick_span=10)
   if n <= 64:
-    return TSPConfig(objective=objective, steps=256, kick_span=16)
+    return TSPConfig(objective=objective, steps=128, kick_span=16)
   return TSPConfig(objective=objective, steps=160, kick_span=24)
 
 

@@ -128,7 +128,10 @@ class PlannerConfig:
       exhaustively; larger teams use coordinate ascent.
     ascent_sweeps: coordinate-ascent sweeps over the agents.
     max_waypoints: static waypoint capacity; None picks it from the batch.
-    tsp: settings of the TSP solver.
+    tsp_objective: "path" (open path from the start, what completion time
+      counts) or "cycle" (the paper's closed tour) for the TSP per agent.
+    tsp: settings of the TSP solver for every cluster size; None sizes them
+      per cluster bucket with `kctss_jax.tsp.config_for`.
   """
   entropy_threshold: float = 0.1
   cluster_iters: int = 50
@@ -141,4 +144,5 @@ class PlannerConfig:
   exhaustive_max_agents: int = 8
   ascent_sweeps: int = 3
   max_waypoints: int | None = None
-  tsp: TSPConfig = dataclasses.field(default_factory=TSPConfig)
+  tsp_objective: Literal["path", "cycle"] = "path"
+  tsp: TSPConfig | None = None
