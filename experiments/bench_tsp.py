@@ -12,10 +12,20 @@ transformation: a dummy node joined to node 0 at cost 0 and to every other
 node at a prohibitive cost, so LKH's optimal cycle is the optimal path plus
 one prohibitive edge.
 
+With ``--workload planner`` it instead times `solve` the way the planner
+calls it ("path", `config_for(N)`): compact blobs of lattice waypoints (node 0
+the robot start, inside or outside the blob), padded into the planner's node
+buckets with the planner's measured counts per 8 scenarios times
+``--scenarios / 8``. It reports compile seconds (lower + compile) and run
+seconds per bucket, the totals, and the mean length ratio against LKH on
+``--lkh-sample`` instances per bucket.
+
 Usage:
   PYTHONPATH=. python experiments/bench_tsp.py [--sizes 16,32,64,128]
       [--batch 256] [--batch-large 64] [--seed 0] [--repeats 3]
       [--objectives cycle,path] [--out results/bench_tsp.json]
+  PYTHONPATH=. python experiments/bench_tsp.py --workload planner
+      [--scenarios 256] [--lkh-sample 16] [--out results/bench_tsp_planner.json]
 """
 from __future__ import annotations
 
@@ -134,6 +144,89 @@ def bench_size(n: int, batch: int, seed: int, repeats: int,
       throughput_ratio=lkh_s / solver_s)
 
 
+# Planner clusters per 8 scenarios, by node bucket (measured).
+_PLANNER_BUCKETS = {8: 67, 12: 44, 16: 40, 24: 44, 32: 50, 48: 58, 64: 43,
+                    96: 38, 128: 14, 192: 2}
+
+
+def make_blob(rng: np.random.Generator, n: int) -> np.ndarray:
+  """(n, 2) points: node 0 a robot start, then a compact lattice blob.
+
+  The blob is the n - 1 lattice points (pitch 1) nearest a random centre under
+  a randomly stretched, jittered metric; the start lies inside the blob or up
+  to a few blob radii outside it.
+  """
+  side = int(np.ceil(2.5 * np.sqrt(n))) + 4
+  grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1)
+  cells = grid.reshape(-1, 2).astype(float)
+  centre = side / 2 + rng.uniform(-0.5, 0.5, 2)
+  stretch = rng.uniform(0.6, 1.6)
+  angle = rng.uniform(0, np.pi)
+  rot = np.array([[np.cos(angle), -np.sin(angle)],
+                  [np.sin(angle), np.cos(angle)]])
+  off = (cells - centre) @ rot
+  score = np.hypot(off[:, 0] * stretch, off[:, 1] / stretch)
+  score += rng.uniform(0, 1.5, len(cells))
+  blob = cells[np.argsort(score)[:n - 1]]
+  if rng.random() < 0.5:
+    start = blob[rng.integers(len(blob))] + rng.uniform(-0.5, 0.5, 2)
+  else:
+    radius = np.sqrt(n / np.pi)
+    theta = rng.uniform(0, 2 * np.pi)
+    start = centre + rng.uniform(1.0, 3.0) * radius * np.array(
+        [np.cos(theta), np.sin(theta)])
+  return np.concatenate([start[None], blob])
+
+
+def bench_planner(args) -> list[dict]:
+  """Times the planner's TSP workload bucket by bucket; see the module doc."""
+  rows = []
+  previous = 1
+  total_run = total_compile = 0.0
+  print(f"{'N':>4} {'count':>6} {'compile s':>9} {'run s':>7} "
+        f"{'ms/inst':>8} {'vs LKH':>7}")
+  for size, per8 in _PLANNER_BUCKETS.items():
+    count = per8 * args.scenarios // 8
+    rng = np.random.default_rng(args.seed + size)
+    dist = np.zeros((count, size, size), np.float32)
+    mask = np.zeros((count, size), bool)
+    for b in range(count):
+      n = int(rng.integers(previous + 1, size + 1))
+      pts = make_blob(rng, n)
+      dist[b, :n, :n] = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+      mask[b, :n] = True
+    previous = size
+    config = tsp.config_for(size, "path")
+    keys = jax.random.split(jax.random.key(args.seed), count)
+    solve = jax.jit(tsp.solve, static_argnums=3)
+    start = time.perf_counter()
+    compiled = solve.lower(dist, mask, keys, config).compile()
+    compile_s = time.perf_counter() - start
+    start = time.perf_counter()
+    tours, lengths = jax.block_until_ready(compiled(dist, mask, keys))
+    run_s = time.perf_counter() - start
+    sample = min(args.lkh_sample, count)
+    ratios = []
+    for b in range(sample):
+      n = int(mask[b].sum())
+      if n < 3:
+        ratios.append(1.0)
+        continue
+      ref = length(dist[b, :n, :n], lkh_path(dist[b, :n, :n]), "path")
+      ratios.append(float(lengths[b]) / ref if ref > 0 else 1.0)
+    ratio = float(np.mean(ratios)) if ratios else float("nan")
+    total_run += run_s
+    total_compile += compile_s
+    rows.append(dict(n=size, count=count, compile_s=compile_s, run_s=run_s,
+                     ms_per_instance=1e3 * run_s / count,
+                     mean_ratio_vs_lkh=ratio, lkh_sample=sample,
+                     config=repr(config)))
+    print(f"{size:>4} {count:>6} {compile_s:9.2f} {run_s:7.2f} "
+          f"{1e3 * run_s / count:8.3f} {ratio:7.4f}", flush=True)
+  print(f"total: run {total_run:.1f} s, compile {total_compile:.1f} s")
+  return rows
+
+
 def main():
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--sizes", default="16,32,64,128")
@@ -143,8 +236,25 @@ def main():
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--repeats", type=int, default=3)
   parser.add_argument("--objectives", default="cycle,path")
-  parser.add_argument("--out", default="results/bench_tsp.json")
+  parser.add_argument("--out", default=None,
+                      help="default results/bench_tsp[_planner].json")
+  parser.add_argument("--workload", choices=("random", "planner"),
+                      default="random")
+  parser.add_argument("--scenarios", type=int, default=256,
+                      help="planner workload: scenarios per planner call")
+  parser.add_argument("--lkh-sample", type=int, default=16,
+                      help="planner workload: instances per bucket vs LKH")
   args = parser.parse_args()
+  if args.workload == "planner":
+    args.out = args.out or "results/bench_tsp_planner.json"
+    rows = bench_planner(args)
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+      json.dump(dict(args=vars(args), devices=str(jax.devices()), rows=rows),
+                f, indent=1)
+    print(f"wrote {args.out}")
+    return
+  args.out = args.out or "results/bench_tsp.json"
 
   rows = []
   header = (f"{'obj':>5} {'N':>4} {'B':>4} {'mean':>7} {'worst':>7} "

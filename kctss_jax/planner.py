@@ -195,39 +195,49 @@ def _route_lengths(dist, tour, node_mask):
 
 
 @functools.partial(jax.jit, static_argnames=("num_nodes", "config"))
-def _stage_tsp(batch, alloc, agents, keys, num_nodes, config):
-  """TSPs of the clusters listed in `agents` (B, P), -1 = empty slot."""
+def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
+  """TSPs of the clusters `pairs` (C, 2) = (scenario, agent); -1 = empty slot.
+
+  Returns the routes (C, num_nodes - 1) as waypoint indices with -1 padding,
+  and the forward and reverse open-path lengths (C,).
+  """
   _count_trace("tsp")
-  num_slots = agents.shape[1]
 
-  def one_scenario(scenario, alloc, agents, key):
-    def one_cluster(agent):
-      safe_agent = jnp.maximum(agent, 0)
-      idx, points, node_mask, start_dist = _cluster_nodes(
-          alloc, safe_agent, scenario.agents_xy[safe_agent], num_nodes)
-      node_mask = node_mask & (agent >= 0)
-      node_mask = node_mask.at[0].set(True)
-      dist = geodesic.travel_matrix(points, node_mask, start_dist, scenario.free,
-                                    scenario.cell_size, config.max_los_cells)
-      return idx, node_mask, dist
-    idx, node_mask, dist = jax.vmap(one_cluster)(agents)
-    cluster_keys = jax.vmap(lambda a: jax.random.fold_in(key, jnp.maximum(a, 0)))(agents)
-    return idx, node_mask, dist, cluster_keys
+  def one_cluster(pair):
+    b = jnp.maximum(pair[0], 0)
+    agent = jnp.maximum(pair[1], 0)
+    scenario = jax.tree_util.tree_map(lambda x: x[b], batch)
+    cluster_alloc = jax.tree_util.tree_map(lambda x: x[b], alloc)
+    idx, points, node_mask, start_dist = _cluster_nodes(
+        cluster_alloc, agent, scenario.agents_xy[agent], num_nodes)
+    node_mask = (node_mask & (pair[1] >= 0)).at[0].set(True)
+    dist = geodesic.travel_matrix(points, node_mask, start_dist, scenario.free,
+                                  scenario.cell_size, config.max_los_cells)
+    key = jax.random.fold_in(keys[b], agent)
+    return idx, node_mask, dist, key
 
-  idx, node_mask, dist, cluster_keys = jax.vmap(one_scenario)(batch, alloc, agents, keys)
-  b = agents.shape[0]
-  flat = lambda x: x.reshape((b * num_slots,) + x.shape[2:])
+  idx, node_mask, dist, cluster_keys = jax.vmap(one_cluster)(pairs)
   tsp_config = config.tsp or tsp.config_for(num_nodes, config.tsp_objective)
   tsp_config = dataclasses.replace(tsp_config, objective=config.tsp_objective)
-  tours, _ = tsp.solve(flat(dist), flat(node_mask), flat(cluster_keys), tsp_config)
-  fwd, rev = jax.vmap(_route_lengths)(flat(dist), tours, flat(node_mask))
-  unflat = lambda x: x.reshape((b, num_slots) + x.shape[1:])
+  tours, _ = tsp.solve(dist, node_mask, cluster_keys, tsp_config)
+  fwd, rev = jax.vmap(_route_lengths)(dist, tours, node_mask)
   # Tour node j >= 1 is the cluster's waypoint idx[j - 1].
-  tours = unflat(tours)
-  node_to_wp = jnp.concatenate([jnp.full(idx.shape[:2] + (1,), -1, idx.dtype), idx], axis=2)
-  route = jnp.take_along_axis(node_to_wp, jnp.maximum(tours, 0), axis=2)
-  route = jnp.where(tours > 0, route, -1)[:, :, 1:]
-  return route, unflat(fwd), unflat(rev)
+  node_to_wp = jnp.concatenate([jnp.full((idx.shape[0], 1), -1, idx.dtype), idx], axis=1)
+  route = jnp.take_along_axis(node_to_wp, jnp.maximum(tours, 0), axis=1)
+  route = jnp.where(tours > 0, route, -1)[:, 1:]
+  return route, fwd, rev
+
+
+# Clusters of one node bucket go through `_stage_tsp` in chunks of a fixed
+# size, so each bucket compiles once whatever the number of clusters, and
+# padding wastes less than one chunk per bucket.
+_TSP_CHUNK = 16
+
+
+def _chunks(num: int):
+  """Yields (start, stop) chunks covering range(num)."""
+  for start in range(0, num, _TSP_CHUNK):
+    yield start, min(start + _TSP_CHUNK, num)
 
 
 # ---------------------------------------------------------------- stage 4
@@ -343,18 +353,16 @@ def plan_batch(batch: Scenario, key: chex.Array,
   fwd = np.zeros((b, num_agents), np.float32)
   rev = np.zeros((b, num_agents), np.float32)
   for num_nodes in sorted(set(buckets[live].tolist())):
-    members = [np.flatnonzero(buckets[i] == num_nodes) for i in range(b)]
-    slots = _pow2(max(len(m) for m in members))
-    agents = np.full((b, slots), -1, np.int32)
-    for i, m in enumerate(members):
-      agents[i, :len(m)] = m
-    r, f, v = _stage_tsp(batch, alloc, jnp.asarray(agents), keys,
-                         num_nodes, config)
-    r, f, v = np.asarray(r), np.asarray(f), np.asarray(v)
-    for i, m in enumerate(members):
-      routes[i, m, :num_nodes - 1] = r[i, :len(m)]
-      fwd[i, m] = f[i, :len(m)]
-      rev[i, m] = v[i, :len(m)]
+    pairs = np.argwhere((buckets == num_nodes) & live).astype(np.int32)  # (P, 2)
+    for start, stop in _chunks(len(pairs)):
+      chunk = np.full((_TSP_CHUNK, 2), -1, np.int32)
+      chunk[:stop - start] = pairs[start:stop]
+      r, f, v = _stage_tsp(batch, alloc, jnp.asarray(chunk), keys, num_nodes, config)
+      r, f, v = np.asarray(r), np.asarray(f), np.asarray(v)
+      bi, ki = pairs[start:stop, 0], pairs[start:stop, 1]
+      routes[bi, ki, :num_nodes - 1] = r[:stop - start]
+      fwd[bi, ki] = f[:stop - start]
+      rev[bi, ki] = v[:stop - start]
 
   fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
   max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))

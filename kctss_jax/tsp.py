@@ -87,6 +87,33 @@ def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,
 
 
 # ----------------------------------------------------------------------------
+# Cheap counter-based random numbers.
+#
+# One `jax.random.bits` call per instance yields a seed; every later draw is a
+# hash of (seed, integer coordinates). This keeps the traced program small
+# (a threefry call per draw site costs compile time) and makes every draw
+# independent of array sizes, so padding never changes a valid draw.
+
+
+def _mix(x: jax.Array) -> jax.Array:
+  """murmur3 finaliser on uint32."""
+  x = x ^ (x >> 16)
+  x = x * jnp.uint32(0x85EBCA6B)
+  x = x ^ (x >> 13)
+  x = x * jnp.uint32(0xC2B2AE35)
+  return x ^ (x >> 16)
+
+
+def _uniform(seed: jax.Array, *coords) -> jax.Array:
+  """U[0, 1) float32 from a (2,) uint32 seed and broadcastable int coords."""
+  h = seed[0]
+  for c in coords:
+    h = _mix(h ^ (jnp.asarray(c).astype(jnp.uint32) * jnp.uint32(0x9E3779B1)))
+  h = _mix(h ^ seed[1])
+  return (h >> 8).astype(jnp.float32) * jnp.float32(1.0 / (1 << 24))
+
+
+# ----------------------------------------------------------------------------
 # Compact working form of one instance.
 
 
@@ -127,15 +154,134 @@ def _path_cost(w: jax.Array, t: jax.Array) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------
-# Local search: best improvement over 2-opt and Or-opt moves.
+# Local search: best improvement over candidate 2-opt and Or-opt moves.
 #
 # A tour ``t`` (M,) holds compact indices by position; edge k joins positions
-# k and k + 1. Positions 0 and >= n never move. A move is named by a kind
-# (0: 2-opt; then Or-opt per segment length, forward and, for lengths > 1,
-# reversed) and two positions (i, j).
+# k and k + 1. Positions 0 and >= n never move. Moves are only tried where one
+# new edge joins a node to one of its K nearest neighbours (plus the tail slot,
+# so path ends can move), so a scan costs O(M K) instead of O(M^2).
+#
+# Candidates are laid out (position x, neighbour k, slot) with 14 slots:
+#   0, 1: 2-opt adding edge (t[x], c) and joining the successors (slot 0) or
+#         the predecessors (slot 1) of the two;
+#   2 + 4 (L - 1) + m: Or-opt of a segment of length L in 1..3 that starts
+#         (m = 0, 1) or ends (m = 2, 3) at x, inserted next to c, after c
+#         (m = 0, 2) or before it (m = 1, 3).
+# The layout orders valid candidates the same way at any padding, so ties
+# break the same way alone and in a padded batch.
+
+_SLOTS = 2 + 4 * len(_OR_LENGTHS)
 
 
-def _move_deltas(pair, at_i, at_j, i, j, n):
+def _neighbours(w: jax.Array, n: jax.Array, k: int) -> jax.Array:
+  """K nearest valid indices of every valid index; the tail slot n counts.
+
+  Args:
+    w: (M, M) working matrix.
+    n: () int32 number of valid nodes.
+    k: static list length (at most M - 1).
+
+  Returns:
+    (M, K) int32 neighbour indices, M where there is none (rows >= n too).
+  """
+  size = w.shape[0]
+  idx = jnp.arange(size)
+  allowed = ((idx[None, :] <= n) & (idx[None, :] != idx[:, None])
+             & (idx[:, None] < n))
+  # Ties go to the lower index (top_k is stable), independent of padding.
+  neg, nbr = jax.lax.top_k(jnp.where(allowed, -w, -_INF), k)
+  return jnp.where(jnp.isfinite(neg), nbr, size).astype(jnp.int32)
+
+
+def _best_move(w: jax.Array, nbr: jax.Array, t: jax.Array, n: jax.Array):
+  """Finds the best candidate 2-opt or Or-opt move of a tour.
+
+  Args:
+    w: (M, M) symmetric working matrix.
+    nbr: (M, K) int32 neighbour lists from `_neighbours`.
+    t: (M,) int32 tour.
+    n: () int32 number of valid nodes.
+
+  Returns:
+    (delta, code): the change of cost (float32, inf if no move is valid) and
+    the move packed by `_pack`.
+  """
+  size, k_count = nbr.shape
+  pos_of = jnp.arange(size)
+  pos = jnp.zeros((size + 1,), jnp.int32).at[t].set(pos_of)
+  pos = pos.at[size].set(-size)             # no neighbour: far out of range
+  nxt = jnp.roll(t, -1)
+  prv = jnp.roll(t, 1)
+  wf = w.reshape(-1)
+  cost = lambda u, v: wf[u * size + v]
+  edge = cost(t, nxt)                       # edge[x]: positions x, x + 1
+  edge = jnp.where(pos_of < size - 1, edge, 0.0)
+  # Per node: successor, predecessor and the edges to them.
+  succ_node = jnp.zeros((size + 1,), t.dtype).at[t].set(nxt)
+  pred_node = jnp.zeros((size + 1,), t.dtype).at[t].set(prv)
+  edge_ext = jnp.concatenate([edge, jnp.zeros((1,), edge.dtype)])
+
+  x = pos_of[:, None]                       # (M, 1)
+  a = t[:, None]
+  c = nbr[t]                                # (M, K)
+  pc = pos[c]
+  c_safe = jnp.minimum(c, size - 1)
+  w_ac = cost(a, c_safe)
+  c_next, c_prev = succ_node[c], pred_node[c]
+  e_x = edge[:, None]
+  e_xm = jnp.roll(edge, 1)[:, None]         # edge x - 1
+  e_c = edge_ext[jnp.clip(pc, 0, size)]
+  e_cm = edge_ext[jnp.clip(pc - 1, 0, size)]
+
+  deltas, codes = [], []
+  # 2-opt on edges (p, p + 1), (q, q + 1), p < q: reverse p + 1 .. q.
+  for ends, e_a, e_b, other in (
+      ((x, pc), e_x, e_c, cost(nxt[:, None], jnp.minimum(c_next, size - 1))),
+      ((x - 1, pc - 1), e_xm, e_cm,
+       cost(prv[:, None], jnp.minimum(c_prev, size - 1)))):
+    p = jnp.minimum(*ends)
+    q = jnp.maximum(*ends)
+    ok = (p >= 0) & (p < q) & (q <= n - 1)
+    deltas.append(jnp.where(ok, w_ac + other - e_a - e_b, _INF))
+    codes.append(_pack(0, p, q, 0, 0))
+  # Or-opt: segment i .. i + L - 1 moves into edge (j, j + 1).
+  for seg in _OR_LENGTHS:
+    # Segment starting at x: first = t[x], last = t[x + L - 1].
+    last = jnp.roll(t, 1 - seg)[:, None]
+    after = jnp.roll(t, -seg)[:, None]
+    gain_start = (e_xm + jnp.roll(edge, 1 - seg)[:, None]
+                  - cost(prv[:, None], after))
+    # Segment ending at x: first = t[x - L + 1], last = t[x].
+    first = jnp.roll(t, seg - 1)[:, None]
+    before = jnp.roll(t, seg)[:, None]
+    gain_end = (jnp.roll(edge, seg)[:, None] + e_x
+                - cost(before, nxt[:, None]))
+    for start, j, rev, tail_w, e_j in (
+        # starts at x; after c: c, first .. last, c_next
+        (True, pc, 0, cost(last, jnp.minimum(c_next, size - 1)), e_c),
+        # starts at x; before c: c_prev, last .. first, c
+        (True, pc - 1, 1, cost(jnp.minimum(c_prev, size - 1), last), e_cm),
+        # ends at x; after c: c, last .. first, c_next
+        (False, pc, 1, cost(first, jnp.minimum(c_next, size - 1)), e_c),
+        # ends at x; before c: c_prev, first .. last, c
+        (False, pc - 1, 0, cost(jnp.minimum(c_prev, size - 1), first), e_cm)):
+      i = x if start else x - (seg - 1)
+      gain = gain_start if start else gain_end
+      ok = ((i >= 1) & (i + seg - 1 <= n - 1) & (j >= 0) & (j <= n - 1)
+            & ((j <= i - 2) | (j >= i + seg)))
+      deltas.append(jnp.where(ok, w_ac + tail_w - e_j - gain, _INF))
+      codes.append(_pack(1, i, j, seg, rev))
+  shape = (size, k_count)
+  delta = jnp.stack([jnp.broadcast_to(d, shape) for d in deltas], -1)
+  code = jnp.stack([jnp.broadcast_to(cd, shape) for cd in codes], -1)
+  delta, code = delta.reshape(-1), code.reshape(-1)
+  lowest = jnp.min(delta)
+  flat = jnp.min(jnp.where(delta == lowest, jnp.arange(delta.shape[0]),
+                           delta.shape[0]))
+  return lowest, code[jnp.minimum(flat, delta.shape[0] - 1)]
+
+
+def _dense_deltas(pair, at_i, at_j, i, j, n):
   """Cost change of every move kind at positions (i, j), invalid moves inf.
 
   The same formulas serve a whole (M, M) grid of (i, j) and a single pair, so
@@ -169,8 +315,8 @@ def _move_deltas(pair, at_i, at_j, i, j, n):
   return deltas
 
 
-def _best_move(w: jax.Array, t: jax.Array, n: jax.Array):
-  """Finds the best 2-opt or Or-opt move of a tour.
+def _best_move_dense(w: jax.Array, t: jax.Array, n: jax.Array):
+  """Finds the best 2-opt or Or-opt move of a tour over all position pairs.
 
   Args:
     w: (M, M) symmetric working matrix.
@@ -178,8 +324,8 @@ def _best_move(w: jax.Array, t: jax.Array, n: jax.Array):
     n: () int32 number of valid nodes.
 
   Returns:
-    (delta, kind, i, j): the change of cost (float32, inf if no move is
-    valid), the move kind and its two positions.
+    (delta, code): the change of cost (float32, inf if no move is valid) and
+    the move packed by `_pack`.
   """
   size = t.shape[0]
   shifted = lambda s: jnp.roll(t, -s)      # shifted(s)[a] = t[a + s]
@@ -189,7 +335,7 @@ def _best_move(w: jax.Array, t: jax.Array, n: jax.Array):
   grid_i = lambda s, u: w[shifted(s), shifted(u)][:, None]
   grid_j = lambda s, u: w[shifted(s), shifted(u)][None, :]
   pos = jnp.arange(size)
-  deltas = _move_deltas(grid_pair, grid_i, grid_j, pos[:, None], pos[None, :],
+  deltas = _dense_deltas(grid_pair, grid_i, grid_j, pos[:, None], pos[None, :],
                         n)
   # One elementwise minimum over kinds, then plain reductions: XLA's CPU
   # argmin (a variadic reduce) is several times slower than min.
@@ -203,48 +349,57 @@ def _best_move(w: jax.Array, t: jax.Array, n: jax.Array):
   at_pair = lambda s, u: w[wrap(i + s), wrap(j + u)]
   at_i = lambda s, u: w[wrap(i + s), wrap(i + u)]
   at_j = lambda s, u: w[wrap(j + s), wrap(j + u)]
-  kind_deltas = jnp.stack(_move_deltas(at_pair, at_i, at_j, i, j, n))
+  kind_deltas = jnp.stack(_dense_deltas(at_pair, at_i, at_j, i, j, n))
   kind = jnp.argmin(kind_deltas)
-  return kind_deltas[kind], kind, i, j
+  # Kinds: 2-opt, then Or-opt L = 1, 2, 2 reversed, 3, 3 reversed.
+  seg = jnp.array([0, 1, 2, 2, 3, 3])[kind]
+  rev = jnp.array([0, 0, 0, 1, 0, 1])[kind]
+  return kind_deltas[kind], _pack(jnp.minimum(kind, 1), i, j, seg, rev)
 
 
-def _move_source(kind: jax.Array, i: jax.Array, j: jax.Array,
-                 size: int) -> jax.Array:
+_FIELD = 1 << 9   # positions fit 9 bits (M <= 512)
+
+
+def _pack(kind, i, j, seg, rev):
+  """One int32 naming a move: kind 0 = 2-opt (i, j) = (p, q), 1 = Or-opt."""
+  return (((kind * 4 + seg) * 2 + rev) * _FIELD + i) * _FIELD + j
+
+
+def _move_source(code: jax.Array, size: int) -> jax.Array:
   """Source position of every position after a move (the move as a gather).
 
   Args:
-    kind: () int32 move kind as returned by `_best_move`.
-    i, j: () int32 move positions.
+    code: () int32 move from `_pack`.
     size: M.
 
   Returns:
     (M,) int32 ``src`` such that the new tour is ``t[src]``.
   """
+  j = code % _FIELD
+  i = (code // _FIELD) % _FIELD
+  rest = code // (_FIELD * _FIELD)
+  rev, seg, kind = rest % 2, (rest // 2) % 4, rest // 8
   k = jnp.arange(size)
-  sources = [jnp.where((k > i) & (k <= j), i + j + 1 - k, k)]
-  for seg in _OR_LENGTHS:
-    for reverse in ((False, True) if seg > 1 else (False,)):
-      def seg_node(off, seg=seg, reverse=reverse):
-        return i + seg - 1 - off if reverse else i + off
-      # Segment moves right, to after position j (j >= i + L).
-      right_shift = (k >= i) & (k <= j - seg)
-      right_seg = (k > j - seg) & (k <= j)
-      right = jnp.where(right_shift, k + seg,
-                        jnp.where(right_seg, seg_node(k - (j - seg + 1)), k))
-      # Segment moves left, to after position j (j <= i - 2).
-      left_seg = (k > j) & (k <= j + seg)
-      left_shift = (k > j + seg) & (k <= i + seg - 1)
-      left = jnp.where(left_seg, seg_node(k - j - 1),
-                       jnp.where(left_shift, k - seg, k))
-      sources.append(jnp.where(j > i, right, left))
-  return jnp.stack(sources)[kind]
+  two_opt = jnp.where((k > i) & (k <= j), i + j + 1 - k, k)
+  seg_node = lambda off: jnp.where(rev == 1, i + seg - 1 - off, i + off)
+  # Segment moves right, to after position j (j >= i + L).
+  right = jnp.where((k >= i) & (k <= j - seg), k + seg,
+                    jnp.where((k > j - seg) & (k <= j),
+                              seg_node(k - (j - seg + 1)), k))
+  # Segment moves left, to after position j (j <= i - 2).
+  left = jnp.where((k > j) & (k <= j + seg), seg_node(k - j - 1),
+                   jnp.where((k > j + seg) & (k <= i + seg - 1), k - seg, k))
+  return jnp.where(kind == 0, two_opt, jnp.where(j > i, right, left))
 
 
-def _improve_once(w: jax.Array, t: jax.Array, n: jax.Array, tol: jax.Array):
+def _improve_once(w: jax.Array, nbr: jax.Array | None, t: jax.Array,
+                  n: jax.Array, tol: jax.Array):
   """Applies the best move if it gains more than ``tol``.
 
   Args:
     w: (M, M) working matrix.
+    nbr: (M, K) neighbour lists for the candidate scan, or None for the dense
+      scan over all position pairs.
     t: (M,) int32 tour.
     n: () int32 number of valid nodes.
     tol: () float32 least gain a move must make.
@@ -252,9 +407,12 @@ def _improve_once(w: jax.Array, t: jax.Array, n: jax.Array, tol: jax.Array):
   Returns:
     (tour (M,) int32, improved () bool).
   """
-  delta, kind, i, j = _best_move(w, t, n)
+  if nbr is None:
+    delta, code = _best_move_dense(w, t, n)
+  else:
+    delta, code = _best_move(w, nbr, t, n)
   improved = delta < -tol
-  src = jnp.where(improved, _move_source(kind, i, j, t.shape[0]),
+  src = jnp.where(improved, _move_source(code, t.shape[0]),
                   jnp.arange(t.shape[0]))
   return t[src], improved
 
@@ -287,18 +445,17 @@ def _nearest_neighbour(w: jax.Array, n: jax.Array) -> jax.Array:
   return jnp.concatenate([jnp.zeros((1,), jnp.int32), rest])
 
 
-def _noisy_matrix(key: jax.Array, w: jax.Array, noise: jax.Array) -> jax.Array:
-  """Symmetric multiplicative noise on w; entry (a, b) depends on (key, a, b).
+def _noisy_matrix(seed: jax.Array, w: jax.Array, noise: jax.Array
+                  ) -> jax.Array:
+  """Symmetric multiplicative noise on w; entry (a, b) depends on (seed, a, b).
 
-  Rows are drawn one key each: a 1-D draw's k-th value does not depend on its
-  length, so padding does not change the noise of valid entries.
+  Each entry is a hash of its own coordinates, so padding does not change the
+  noise of valid entries.
   """
-  size = w.shape[0]
-  rows = jax.vmap(
-      lambda a: jax.random.uniform(jax.random.fold_in(key, a), (size,)))(
-          jnp.arange(size))
-  sym = jnp.triu(rows) + jnp.triu(rows, 1).T
-  return w * (1.0 + noise * sym)
+  idx = jnp.arange(w.shape[0])
+  lo = jnp.minimum(idx[:, None], idx[None, :])
+  hi = jnp.maximum(idx[:, None], idx[None, :])
+  return w * (1.0 + noise * _uniform(seed, lo, hi))
 
 
 def _double_bridge(draws: jax.Array, t: jax.Array, n: jax.Array,
@@ -469,21 +626,36 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
   valid_pair = (idx[:, None] < n) & (idx[None, :] < n)
   tol = _REL_TOL * jnp.max(jnp.where(valid_pair, w, 0.0)) + 1e-30
   path_cost = lambda t: _path_cost(w, t)
+  nbr = (_neighbours(w, n, min(config.neighbours, size - 1))
+         if config.neighbours > 0 else None)
+
+  # One threefry call per instance; all later draws hash this seed.
+  typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+  if not typed:
+    key = jax.random.wrap_key_data(key)
+  seed = jax.random.bits(key, (4,), jnp.uint32)
+  seed_init, seed_step = seed[:2], seed[2:]
 
   # Seeds: the plain nearest-neighbour tour and perturbed-distance variants.
-  seed_key, step_key = jax.random.split(key)
   slot_ids = jnp.arange(config.children)
   noise = jnp.where(slot_ids == 0, 0.0, config.init_noise)
-  seed = lambda s, eps: _nearest_neighbour(
-      _noisy_matrix(jax.random.fold_in(seed_key, s), w, eps), n)
-  slots = jax.vmap(seed)(slot_ids, noise)
+  seed_tour = lambda s, eps: _nearest_neighbour(
+      _noisy_matrix(seed_init ^ s.astype(jnp.uint32), w, eps), n)
+  slots = jax.vmap(seed_tour)(slot_ids, noise)
   pop = jnp.broadcast_to(slots[0], (config.population, size))
   pop_costs = jnp.full((config.population,), _INF, jnp.float32)
+  improve = jax.vmap(lambda t: _improve_once(w, nbr, t, n, tol))
 
   def search(_, state):
     slots, done = state
-    slots, improved = jax.vmap(lambda t: _improve_once(w, t, n, tol))(slots)
+    slots, improved = improve(slots)
     return slots, done | ~improved
+
+  def offer(c, state):
+    pop, pop_costs, slots, done = state
+    pop, pop_costs = _admit(pop, pop_costs, slots[c], path_cost(slots[c]),
+                            done[c], tol)
+    return pop, pop_costs, slots, done
 
   def step(s, state):
     slots, pop, pop_costs = state
@@ -491,11 +663,10 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
         0, config.moves_per_round, search,
         (slots, jnp.zeros((config.children,), bool)))
     # Offer the optima in turn, so two found in one round both compete.
-    for c in range(config.children):
-      pop, pop_costs = _admit(pop, pop_costs, slots[c], path_cost(slots[c]),
-                              done[c], tol)
-    draws = jax.random.uniform(jax.random.fold_in(step_key, s),
-                               (config.children, _num_draws(config)))
+    pop, pop_costs, _, _ = jax.lax.fori_loop(
+        0, config.children, offer, (pop, pop_costs, slots, done))
+    draws = _uniform(seed_step, s, slot_ids[:, None],
+                     jnp.arange(_num_draws(config))[None, :])
     children = jax.vmap(_make_child, in_axes=(0, None, None, None, None))(
         draws, pop, pop_costs, n, config)
     slots = jnp.where(done[:, None], children, slots)
@@ -541,6 +712,7 @@ def solve(dist: jax.Array, mask: jax.Array, key: jax.Array,
     tours: (B, N) int32, node 0 first, then every valid node once, then -1.
     length: (B,) float32 objective length recomputed from ``dist``.
   """
+  dist, mask = jnp.asarray(dist), jnp.asarray(mask, bool)
   keys = _instance_keys(key, dist.shape[0])
   # Chunks of instances keep the working set of the move scans in cache.
   tours = jax.lax.map(

@@ -90,6 +90,9 @@ class TSPConfig:
       (slot 0 starts from the plain nearest-neighbour tour).
     chunk: instances solved together by one vectorised program; small chunks
       keep the move scans in cache.
+    neighbours: candidate list length K (0: dense scan over all position
+      pairs, N^2 per move): moves are only tried where a new
+      edge joins a node to one of its K nearest neighbours (or the path end).
   """
   objective: Literal["path", "cycle"] = "path"
   population: int = 6
@@ -102,6 +105,7 @@ class TSPConfig:
   kick_span: int = 16
   init_noise: float = 0.3
   chunk: int = 16
+  neighbours: int = 0
 # --- TSPConfig end
 
 

@@ -1,0 +1,129 @@
+"""Benchmark of `plan_batch` at scale, against a Python loop calling `plan`.
+
+Default: 256 scenarios x 50 heterogeneous agents x 200x200 grids with
+rectangular obstacles, unit FoV 5 cells. Prints compile time (first call minus
+a warm call), warm run time (median of repeats), time per scenario, peak
+resident memory, the per-stage split, and the ratio against `plan` called per
+scenario in a Python loop on the first `--loop` scenarios (warm, same process).
+
+  python experiments/bench_plan.py [--batch 256 --agents 50 --size 200]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import time
+
+import jax
+import numpy as np
+
+import kctss_jax
+from kctss_jax import planner
+from kctss_jax.types import PlannerConfig
+
+
+def make_scenario(rng, size, num_agents, unit_fov_cells):
+  """200x200-style map with rectangles; speeds 0.5-2 m/s; FoVs 5-11 cells."""
+  free = np.ones((size, size), bool)
+  for _ in range(size // 10):
+    h, w = rng.integers(2, size // 10, 2)
+    r, c = rng.integers(0, size - h), rng.integers(0, size - w)
+    free[r:r + h, c:c + w] = False
+  region = kctss_jax.scenario.largest_region(free)
+  free &= region
+  cells = np.argwhere(free)
+  pick = cells[rng.choice(len(cells), num_agents, replace=False)]
+  xy = pick[:, ::-1] + 0.5
+  speed = rng.uniform(0.5, 2.0, num_agents)
+  fov = rng.choice(np.arange(unit_fov_cells, 2 * unit_fov_cells + 2, 2), num_agents).astype(float)
+  fov[0] = unit_fov_cells  # the unit FoV is the team's smallest
+  return kctss_jax.Scenario.from_grid(free, xy, speed, fov)
+
+
+def timed(fn, *args, **kwargs):
+  t0 = time.perf_counter()
+  out = fn(*args, **kwargs)
+  jax.block_until_ready(out)
+  return time.perf_counter() - t0, out
+
+
+def stage_split(batch, key, config):
+  """Seconds per stage of one warm call."""
+  names = ["_stage_coverage", "_stage_allocate", "_stage_tsp", "_stage_select"]
+  orig = {n: getattr(planner, n) for n in names}
+  spent = {n: 0.0 for n in names}
+  def wrap(n):
+    def inner(*a, **k):
+      dt, out = timed(orig[n], *a, **k)
+      spent[n] += dt
+      return out
+    return inner
+  for n in names:
+    setattr(planner, n, wrap(n))
+  try:
+    kctss_jax.plan_batch(batch, key, config)
+  finally:
+    for n in names:
+      setattr(planner, n, orig[n])
+  return {n.removeprefix("_stage_"): round(v, 3) for n, v in spent.items()}
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--batch", type=int, default=256)
+  parser.add_argument("--agents", type=int, default=50)
+  parser.add_argument("--size", type=int, default=200)
+  parser.add_argument("--unit-fov", type=int, default=5)
+  parser.add_argument("--repeats", type=int, default=3)
+  parser.add_argument("--loop", type=int, default=8,
+                      help="scenarios planned one by one with plan() for the ratio")
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--out", default="results/bench_plan.json")
+  args = parser.parse_args()
+
+  rng = np.random.default_rng(args.seed)
+  scenarios = [make_scenario(rng, args.size, args.agents, args.unit_fov)
+               for _ in range(args.batch)]
+  batch = kctss_jax.stack(scenarios)
+  config = PlannerConfig()
+  key = jax.random.key(args.seed)
+
+  first, plan = timed(kctss_jax.plan_batch, batch, key, config)
+  runs = []
+  for i in range(args.repeats):
+    dt, plan = timed(kctss_jax.plan_batch, batch, key, config)
+    runs.append(dt)
+    print(f"  warm run {i + 1}/{args.repeats}: {dt:.2f} s", flush=True)
+  run = statistics.median(runs)
+  split = stage_split(batch, key, config)
+
+  keys = kctss_jax.planner.batch_keys(key, args.batch)
+  loop_n = min(args.loop, args.batch)
+  for i in range(loop_n):  # warm-up: compiles every bucket these need
+    kctss_jax.plan(scenarios[i], keys[i], config)
+  t0 = time.perf_counter()
+  for i in range(loop_n):
+    jax.block_until_ready(kctss_jax.plan(scenarios[i], keys[i], config))
+  loop_per = (time.perf_counter() - t0) / loop_n
+
+  peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+  result = dict(
+      batch=args.batch, agents=args.agents, size=args.size, unit_fov_cells=args.unit_fov,
+      compile_s=first - run, first_call_s=first, run_s=run, runs_s=runs,
+      per_scenario_s=run / args.batch, loop_per_scenario_s=loop_per,
+      speedup_vs_loop=loop_per / (run / args.batch), peak_rss_gb=peak_gb,
+      stage_s=split, traces=dict(planner.TRACE_COUNTS),
+      waypoints_mean=float(np.asarray(plan.waypoint_mask).sum(1).mean()),
+      makespan_s_mean=float(np.mean(plan.makespan_s)),
+      waf_mean=float(np.mean(plan.waf)), cpu_count=os.cpu_count())
+  print(json.dumps(result, indent=1))
+  os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+  with open(args.out, "w") as f:
+    json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()
