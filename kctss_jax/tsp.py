@@ -49,13 +49,18 @@ def config_for(n: int, objective: Literal["path", "cycle"] = "path"
   Returns:
     A `TSPConfig` whose effort grows with ``n``.
   """
+  # A step examines one node, so effort scales with n.
   if n <= 16:
-    return TSPConfig(objective=objective, steps=24, kick_span=6)
+    return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
+                     kick_span=6)
   if n <= 32:
-    return TSPConfig(objective=objective, steps=96, kick_span=10)
+    return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
+                     kick_span=10)
   if n <= 64:
-    return TSPConfig(objective=objective, steps=128, kick_span=16)
-  return TSPConfig(objective=objective, steps=160, kick_span=24)
+    return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
+                     kick_span=16)
+  return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
+                   kick_span=24)
 
 
 def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,
@@ -154,23 +159,23 @@ def _path_cost(w: jax.Array, t: jax.Array) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------
-# Local search: best improvement over candidate 2-opt and Or-opt moves.
+# Local search: first improvement over candidate 2-opt and Or-opt moves, one
+# node at a time, with don't-look bits.
 #
 # A tour ``t`` (M,) holds compact indices by position; edge k joins positions
-# k and k + 1. Positions 0 and >= n never move. Moves are only tried where one
-# new edge joins a node to one of its K nearest neighbours (plus the tail slot,
-# so path ends can move), so a scan costs O(M K) instead of O(M^2).
+# k and k + 1. Positions 0 and >= n never move. Moves are only tried where a
+# new edge joins a node to one of its K nearest neighbours (the tail slot n
+# counts as a neighbour, so path ends can move). Each search step takes the
+# lowest active node, applies its best candidate move if that gains, and
+# reactivates the end nodes of every changed edge; otherwise the node turns
+# inactive. A tour with no active node is a local optimum. A step costs
+# O(K + M) instead of a full O(M^2) scan.
 #
-# Candidates are laid out (position x, neighbour k, slot) with 14 slots:
-#   0, 1: 2-opt adding edge (t[x], c) and joining the successors (slot 0) or
-#         the predecessors (slot 1) of the two;
-#   2 + 4 (L - 1) + m: Or-opt of a segment of length L in 1..3 that starts
-#         (m = 0, 1) or ends (m = 2, 3) at x, inserted next to c, after c
-#         (m = 0, 2) or before it (m = 1, 3).
-# The layout orders valid candidates the same way at any padding, so ties
-# break the same way alone and in a padded batch.
-
-_SLOTS = 2 + 4 * len(_OR_LENGTHS)
+# The candidates of the node at position x, per neighbour c at position pc:
+#   2-opt adding edge (t[x], c) and joining the successors or the
+#   predecessors of the two;
+#   Or-opt of a segment of length L in 1..3 that starts or ends at x,
+#   inserted next to c, after or before it.
 
 
 def _neighbours(w: jax.Array, n: jax.Array, k: int) -> jax.Array:
@@ -193,52 +198,45 @@ def _neighbours(w: jax.Array, n: jax.Array, k: int) -> jax.Array:
   return jnp.where(jnp.isfinite(neg), nbr, size).astype(jnp.int32)
 
 
-def _best_move(w: jax.Array, nbr: jax.Array, t: jax.Array, n: jax.Array):
-  """Finds the best candidate 2-opt or Or-opt move of a tour.
+def _inverse(t: jax.Array) -> jax.Array:
+  """Position of every index in tour ``t``: (M,) -> (M,)."""
+  return jnp.zeros_like(t).at[t].set(jnp.arange(t.shape[0], dtype=t.dtype))
+
+
+def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
+               x: jax.Array, n: jax.Array):
+  """Best candidate move of the node at position ``x``.
 
   Args:
     w: (M, M) symmetric working matrix.
     nbr: (M, K) int32 neighbour lists from `_neighbours`.
-    t: (M,) int32 tour.
+    t: (M,) int32 tour; ``pos`` its inverse.
+    x: () int32 position.
     n: () int32 number of valid nodes.
 
   Returns:
     (delta, code): the change of cost (float32, inf if no move is valid) and
     the move packed by `_pack`.
   """
-  size, k_count = nbr.shape
-  pos_of = jnp.arange(size)
-  pos = jnp.zeros((size + 1,), jnp.int32).at[t].set(pos_of)
-  pos = pos.at[size].set(-size)             # no neighbour: far out of range
-  nxt = jnp.roll(t, -1)
-  prv = jnp.roll(t, 1)
-  wf = w.reshape(-1)
-  cost = lambda u, v: wf[u * size + v]
-  edge = cost(t, nxt)                       # edge[x]: positions x, x + 1
-  edge = jnp.where(pos_of < size - 1, edge, 0.0)
-  # Per node: successor, predecessor and the edges to them.
-  succ_node = jnp.zeros((size + 1,), t.dtype).at[t].set(nxt)
-  pred_node = jnp.zeros((size + 1,), t.dtype).at[t].set(prv)
-  edge_ext = jnp.concatenate([edge, jnp.zeros((1,), edge.dtype)])
-
-  x = pos_of[:, None]                       # (M, 1)
-  a = t[:, None]
-  c = nbr[t]                                # (M, K)
-  pc = pos[c]
-  c_safe = jnp.minimum(c, size - 1)
-  w_ac = cost(a, c_safe)
-  c_next, c_prev = succ_node[c], pred_node[c]
-  e_x = edge[:, None]
-  e_xm = jnp.roll(edge, 1)[:, None]         # edge x - 1
-  e_c = edge_ext[jnp.clip(pc, 0, size)]
-  e_cm = edge_ext[jnp.clip(pc - 1, 0, size)]
+  size = t.shape[0]
+  at = lambda p: t[jnp.clip(p, 0, size - 1)]
+  cost = lambda u, v: w[u, v]
+  edge = lambda p: cost(at(p), at(p + 1))   # edge p: positions p, p + 1
+  c = nbr[t[x]]                             # (K,)
+  has = c < size
+  c = jnp.minimum(c, size - 1)
+  pc = jnp.where(has, pos[c], -size)        # none: far out of range
+  a = t[x]
+  w_ac = cost(a, c)
+  c_next, c_prev = at(pc + 1), at(pc - 1)
+  e_c, e_cm = edge(pc), edge(pc - 1)
+  e_x, e_xm = edge(x), edge(x - 1)
 
   deltas, codes = [], []
   # 2-opt on edges (p, p + 1), (q, q + 1), p < q: reverse p + 1 .. q.
   for ends, e_a, e_b, other in (
-      ((x, pc), e_x, e_c, cost(nxt[:, None], jnp.minimum(c_next, size - 1))),
-      ((x - 1, pc - 1), e_xm, e_cm,
-       cost(prv[:, None], jnp.minimum(c_prev, size - 1)))):
+      ((x, pc), e_x, e_c, cost(at(x + 1), c_next)),
+      ((x - 1, pc - 1), e_xm, e_cm, cost(at(x - 1), c_prev))):
     p = jnp.minimum(*ends)
     q = jnp.maximum(*ends)
     ok = (p >= 0) & (p < q) & (q <= n - 1)
@@ -247,114 +245,35 @@ def _best_move(w: jax.Array, nbr: jax.Array, t: jax.Array, n: jax.Array):
   # Or-opt: segment i .. i + L - 1 moves into edge (j, j + 1).
   for seg in _OR_LENGTHS:
     # Segment starting at x: first = t[x], last = t[x + L - 1].
-    last = jnp.roll(t, 1 - seg)[:, None]
-    after = jnp.roll(t, -seg)[:, None]
-    gain_start = (e_xm + jnp.roll(edge, 1 - seg)[:, None]
-                  - cost(prv[:, None], after))
+    last = at(x + seg - 1)
+    gain_start = e_xm + edge(x + seg - 1) - cost(at(x - 1), at(x + seg))
     # Segment ending at x: first = t[x - L + 1], last = t[x].
-    first = jnp.roll(t, seg - 1)[:, None]
-    before = jnp.roll(t, seg)[:, None]
-    gain_end = (jnp.roll(edge, seg)[:, None] + e_x
-                - cost(before, nxt[:, None]))
+    first = at(x - seg + 1)
+    gain_end = edge(x - seg) + e_x - cost(at(x - seg), at(x + 1))
     for start, j, rev, tail_w, e_j in (
         # starts at x; after c: c, first .. last, c_next
-        (True, pc, 0, cost(last, jnp.minimum(c_next, size - 1)), e_c),
+        (True, pc, 0, cost(last, c_next), e_c),
         # starts at x; before c: c_prev, last .. first, c
-        (True, pc - 1, 1, cost(jnp.minimum(c_prev, size - 1), last), e_cm),
+        (True, pc - 1, 1, cost(c_prev, last), e_cm),
         # ends at x; after c: c, last .. first, c_next
-        (False, pc, 1, cost(first, jnp.minimum(c_next, size - 1)), e_c),
+        (False, pc, 1, cost(first, c_next), e_c),
         # ends at x; before c: c_prev, first .. last, c
-        (False, pc - 1, 0, cost(jnp.minimum(c_prev, size - 1), first), e_cm)):
+        (False, pc - 1, 0, cost(c_prev, first), e_cm)):
+      if seg == 1 and not start:
+        continue                            # same moves as the start case
       i = x if start else x - (seg - 1)
       gain = gain_start if start else gain_end
       ok = ((i >= 1) & (i + seg - 1 <= n - 1) & (j >= 0) & (j <= n - 1)
             & ((j <= i - 2) | (j >= i + seg)))
       deltas.append(jnp.where(ok, w_ac + tail_w - e_j - gain, _INF))
       codes.append(_pack(1, i, j, seg, rev))
-  shape = (size, k_count)
-  delta = jnp.stack([jnp.broadcast_to(d, shape) for d in deltas], -1)
-  code = jnp.stack([jnp.broadcast_to(cd, shape) for cd in codes], -1)
+  delta = jnp.stack([jnp.broadcast_to(d, c.shape) for d in deltas], -1)
+  code = jnp.stack([jnp.broadcast_to(cd, c.shape) for cd in codes], -1)
   delta, code = delta.reshape(-1), code.reshape(-1)
   lowest = jnp.min(delta)
   flat = jnp.min(jnp.where(delta == lowest, jnp.arange(delta.shape[0]),
                            delta.shape[0]))
   return lowest, code[jnp.minimum(flat, delta.shape[0] - 1)]
-
-
-def _dense_deltas(pair, at_i, at_j, i, j, n):
-  """Cost change of every move kind at positions (i, j), invalid moves inf.
-
-  The same formulas serve a whole (M, M) grid of (i, j) and a single pair, so
-  the chosen move's kind is recomputed exactly as it was scored.
-
-  Args:
-    pair: pair(s, u) -> w[t[i + s], t[j + u]].
-    at_i: at_i(s, u) -> w[t[i + s], t[i + u]].
-    at_j: at_j(s, u) -> w[t[j + s], t[j + u]].
-    i, j: positions, broadcastable against the lookups.
-    n: () int32 number of valid nodes.
-
-  Returns:
-    List of arrays, one per move kind.
-  """
-  edge_i, edge_j = at_i(0, 1), at_j(0, 1)
-  # 2-opt: drop edges i < j, reverse positions i + 1 .. j.
-  two_opt = pair(0, 0) + pair(1, 1) - edge_i - edge_j
-  deltas = [jnp.where((i < j) & (j < n), two_opt, _INF)]
-  # Or-opt: move positions i .. i + L - 1 into edge j, outside the segment.
-  for seg in _OR_LENGTHS:
-    valid = ((i >= 1) & (i + seg - 1 <= n - 1) & (j <= n - 1)
-             & ((j <= i - 2) | (j >= i + seg)))
-    removal_gain = at_i(-1, 0) + at_i(seg - 1, seg) - at_i(-1, seg)
-    base = edge_j + removal_gain
-    forward = pair(0, 0) + pair(seg - 1, 1) - base
-    deltas.append(jnp.where(valid, forward, _INF))
-    if seg > 1:
-      backward = pair(seg - 1, 0) + pair(0, 1) - base
-      deltas.append(jnp.where(valid, backward, _INF))
-  return deltas
-
-
-def _best_move_dense(w: jax.Array, t: jax.Array, n: jax.Array):
-  """Finds the best 2-opt or Or-opt move of a tour over all position pairs.
-
-  Args:
-    w: (M, M) symmetric working matrix.
-    t: (M,) int32 tour.
-    n: () int32 number of valid nodes.
-
-  Returns:
-    (delta, code): the change of cost (float32, inf if no move is valid) and
-    the move packed by `_pack`.
-  """
-  size = t.shape[0]
-  shifted = lambda s: jnp.roll(t, -s)      # shifted(s)[a] = t[a + s]
-  # Two row gathers and a transpose (w is symmetric): cheaper on CPU than an
-  # elementwise 2-D gather.
-  grid_pair = lambda s, u: w[shifted(u)].T[shifted(s)]
-  grid_i = lambda s, u: w[shifted(s), shifted(u)][:, None]
-  grid_j = lambda s, u: w[shifted(s), shifted(u)][None, :]
-  pos = jnp.arange(size)
-  deltas = _dense_deltas(grid_pair, grid_i, grid_j, pos[:, None], pos[None, :],
-                        n)
-  # One elementwise minimum over kinds, then plain reductions: XLA's CPU
-  # argmin (a variadic reduce) is several times slower than min.
-  best_any = functools.reduce(jnp.minimum, deltas).reshape(-1)
-  lowest = jnp.min(best_any)
-  flat = jnp.min(jnp.where(best_any == lowest, jnp.arange(size * size),
-                           size * size))
-  i, j = flat // size, flat % size
-
-  wrap = lambda a: t[a % size]
-  at_pair = lambda s, u: w[wrap(i + s), wrap(j + u)]
-  at_i = lambda s, u: w[wrap(i + s), wrap(i + u)]
-  at_j = lambda s, u: w[wrap(j + s), wrap(j + u)]
-  kind_deltas = jnp.stack(_dense_deltas(at_pair, at_i, at_j, i, j, n))
-  kind = jnp.argmin(kind_deltas)
-  # Kinds: 2-opt, then Or-opt L = 1, 2, 2 reversed, 3, 3 reversed.
-  seg = jnp.array([0, 1, 2, 2, 3, 3])[kind]
-  rev = jnp.array([0, 0, 0, 1, 0, 1])[kind]
-  return kind_deltas[kind], _pack(jnp.minimum(kind, 1), i, j, seg, rev)
 
 
 _FIELD = 1 << 9   # positions fit 9 bits (M <= 512)
@@ -365,20 +284,23 @@ def _pack(kind, i, j, seg, rev):
   return (((kind * 4 + seg) * 2 + rev) * _FIELD + i) * _FIELD + j
 
 
-def _move_source(code: jax.Array, size: int) -> jax.Array:
+def _unpack(code):
+  j = code % _FIELD
+  i = (code // _FIELD) % _FIELD
+  rest = code // (_FIELD * _FIELD)
+  return rest // 8, i, j, (rest // 2) % 4, rest % 2
+
+
+def _move_source(kind, i, j, seg, rev, size: int) -> jax.Array:
   """Source position of every position after a move (the move as a gather).
 
   Args:
-    code: () int32 move from `_pack`.
+    kind, i, j, seg, rev: () int32 move fields (see `_pack`).
     size: M.
 
   Returns:
     (M,) int32 ``src`` such that the new tour is ``t[src]``.
   """
-  j = code % _FIELD
-  i = (code // _FIELD) % _FIELD
-  rest = code // (_FIELD * _FIELD)
-  rev, seg, kind = rest % 2, (rest // 2) % 4, rest // 8
   k = jnp.arange(size)
   two_opt = jnp.where((k > i) & (k <= j), i + j + 1 - k, k)
   seg_node = lambda off: jnp.where(rev == 1, i + seg - 1 - off, i + off)
@@ -392,29 +314,42 @@ def _move_source(code: jax.Array, size: int) -> jax.Array:
   return jnp.where(kind == 0, two_opt, jnp.where(j > i, right, left))
 
 
-def _improve_once(w: jax.Array, nbr: jax.Array | None, t: jax.Array,
-                  n: jax.Array, tol: jax.Array):
-  """Applies the best move if it gains more than ``tol``.
+def _search_step(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
+                 active: jax.Array, n: jax.Array, tol: jax.Array):
+  """One don't-look-bit step on the lowest active node.
 
   Args:
-    w: (M, M) working matrix.
-    nbr: (M, K) neighbour lists for the candidate scan, or None for the dense
-      scan over all position pairs.
-    t: (M,) int32 tour.
+    w: (M, M) working matrix; ``nbr`` its (M, K) neighbour lists.
+    t: (M,) int32 tour; ``pos`` its inverse.
+    active: (M,) bool nodes (compact indices) still to examine.
     n: () int32 number of valid nodes.
     tol: () float32 least gain a move must make.
 
   Returns:
-    (tour (M,) int32, improved () bool).
+    (t, pos, active) after the step.
   """
-  if nbr is None:
-    delta, code = _best_move_dense(w, t, n)
-  else:
-    delta, code = _best_move(w, nbr, t, n)
-  improved = delta < -tol
-  src = jnp.where(improved, _move_source(code, t.shape[0]),
-                  jnp.arange(t.shape[0]))
-  return t[src], improved
+  size = t.shape[0]
+  idx = jnp.arange(size)
+  node = jnp.argmax(active)
+  any_active = active[node]
+  delta, code = _node_move(w, nbr, t, pos, pos[node], n)
+  improved = any_active & (delta < -tol)
+  kind, i, j, seg, rev = _unpack(code)
+  src = jnp.where(improved, _move_source(kind, i, j, seg, rev, size), idx)
+  # The reverse move maps new positions back: its source is the inverse.
+  back_i = jnp.where(kind == 0, i, jnp.where(j > i, j - seg + 1, j + 1))
+  back_j = jnp.where(kind == 0, j, jnp.where(j > i, i - 1, i + seg - 1))
+  dest = jnp.where(improved,
+                   _move_source(kind, back_i, back_j, seg, rev, size), idx)
+  # End nodes of the removed edges: 2-opt (i, i+1), (j, j+1); Or-opt
+  # (i-1, i), (i+L-1, i+L), (j, j+1).
+  ends = jnp.where(kind == 0, jnp.stack([i, i + 1, j, j + 1, j, j]),
+                   jnp.stack([i - 1, i, i + seg - 1, i + seg, j, j + 1]))
+  touched = t[jnp.clip(ends, 0, size - 1)]
+  wake = (improved & (idx < n)
+          & jnp.any(idx[:, None] == touched[None, :], axis=1))
+  active = (active & ~((idx == node) & ~improved)) | wake
+  return t[src], dest[pos], active
 
 
 # ----------------------------------------------------------------------------
@@ -572,7 +507,7 @@ def _make_child(draws: jax.Array, pop: jax.Array, pop_costs: jax.Array,
     config: solver settings.
 
   Returns:
-    (M,) int32 child tour (not yet improved).
+    (M,) int32 child tour (not yet improved) and (M,) its first parent.
   """
   k = config.tournament_size
   mother = _tournament(draws[:k], pop_costs)
@@ -585,8 +520,10 @@ def _make_child(draws: jax.Array, pop: jax.Array, pop_costs: jax.Array,
                     pop[mother])
   # A copy must be kicked or it would only repeat its parent.
   use_kick = ~use_cx | (rest[3] < config.mutation_rate)
-  return jnp.where(use_kick,
-                   _double_bridge(rest[4:7], child, n, config.kick_span), child)
+  child = jnp.where(use_kick,
+                    _double_bridge(rest[4:7], child, n, config.kick_span),
+                    child)
+  return child, pop[mother]
 
 
 def _num_draws(config: TSPConfig) -> int:
@@ -626,8 +563,7 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
   valid_pair = (idx[:, None] < n) & (idx[None, :] < n)
   tol = _REL_TOL * jnp.max(jnp.where(valid_pair, w, 0.0)) + 1e-30
   path_cost = lambda t: _path_cost(w, t)
-  nbr = (_neighbours(w, n, min(config.neighbours, size - 1))
-         if config.neighbours > 0 else None)
+  nbr = _neighbours(w, n, min(config.neighbours, size - 1))
 
   # One threefry call per instance; all later draws hash this seed.
   typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
@@ -642,14 +578,14 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
   seed_tour = lambda s, eps: _nearest_neighbour(
       _noisy_matrix(seed_init ^ s.astype(jnp.uint32), w, eps), n)
   slots = jax.vmap(seed_tour)(slot_ids, noise)
+  positions = jax.vmap(_inverse)(slots)
+  active = jnp.broadcast_to(idx < n, slots.shape)
   pop = jnp.broadcast_to(slots[0], (config.population, size))
   pop_costs = jnp.full((config.population,), _INF, jnp.float32)
-  improve = jax.vmap(lambda t: _improve_once(w, nbr, t, n, tol))
+  improve = jax.vmap(lambda t, p, a: _search_step(w, nbr, t, p, a, n, tol))
 
   def search(_, state):
-    slots, done = state
-    slots, improved = improve(slots)
-    return slots, done | ~improved
+    return improve(*state)
 
   def offer(c, state):
     pop, pop_costs, slots, done = state
@@ -657,24 +593,37 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
                             done[c], tol)
     return pop, pop_costs, slots, done
 
+  def fresh(child, parent):
+    """Inverse of a child and its nodes on edges its parent lacks."""
+    child_pos = _inverse(child)
+    parent_pos = _inverse(parent)
+    gap = jnp.abs(parent_pos[child] - parent_pos[jnp.roll(child, -1)])
+    new_edge = (gap != 1) & (idx < n - 1)
+    at_pos = new_edge | jnp.roll(new_edge, 1)
+    return child_pos, at_pos[child_pos] & (idx < n)
+
   def step(s, state):
-    slots, pop, pop_costs = state
-    slots, done = jax.lax.fori_loop(
-        0, config.moves_per_round, search,
-        (slots, jnp.zeros((config.children,), bool)))
+    slots, positions, active, pop, pop_costs = state
+    slots, positions, active = jax.lax.fori_loop(
+        0, config.moves_per_round, search, (slots, positions, active))
+    done = ~jnp.any(active, axis=1)
     # Offer the optima in turn, so two found in one round both compete.
     pop, pop_costs, _, _ = jax.lax.fori_loop(
         0, config.children, offer, (pop, pop_costs, slots, done))
     draws = _uniform(seed_step, s, slot_ids[:, None],
                      jnp.arange(_num_draws(config))[None, :])
-    children = jax.vmap(_make_child, in_axes=(0, None, None, None, None))(
-        draws, pop, pop_costs, n, config)
+    children, parents = jax.vmap(
+        _make_child, in_axes=(0, None, None, None, None))(
+            draws, pop, pop_costs, n, config)
+    child_pos, child_active = jax.vmap(fresh)(children, parents)
     slots = jnp.where(done[:, None], children, slots)
-    return slots, pop, pop_costs
+    positions = jnp.where(done[:, None], child_pos, positions)
+    active = jnp.where(done[:, None], child_active, active)
+    return slots, positions, active, pop, pop_costs
 
   rounds = -(-config.steps // config.moves_per_round)
-  slots, pop, pop_costs = jax.lax.fori_loop(0, rounds, step,
-                                            (slots, pop, pop_costs))
+  slots, _, _, pop, pop_costs = jax.lax.fori_loop(
+      0, rounds, step, (slots, positions, active, pop, pop_costs))
   # Tours still under search count too: they are valid and may be the best.
   tours = jnp.concatenate([pop, slots])
   costs = jnp.concatenate([pop_costs, jax.vmap(path_cost)(slots)])

@@ -78,7 +78,8 @@ class TSPConfig:
     children: tours under local search at once per instance; each one that
       reaches a local optimum is offered to the population and replaced by a
       new child.
-    steps: local-search moves per child slot, the main effort knob.
+    steps: local-search steps per child slot, the main effort knob; a step
+      examines one node's candidate moves (don't-look bits).
     moves_per_round: moves between two population updates; a slot whose
       search ends inside a round idles until the round ends.
     tournament_size: members drawn per parent selection.
@@ -90,8 +91,7 @@ class TSPConfig:
       (slot 0 starts from the plain nearest-neighbour tour).
     chunk: instances solved together by one vectorised program; small chunks
       keep the move scans in cache.
-    neighbours: candidate list length K (0: dense scan over all position
-      pairs, N^2 per move): moves are only tried where a new
+    neighbours: candidate list length K: moves are only tried where a new
       edge joins a node to one of its K nearest neighbours (or the path end).
   """
   objective: Literal["path", "cycle"] = "path"
@@ -105,7 +105,7 @@ class TSPConfig:
   kick_span: int = 16
   init_noise: float = 0.3
   chunk: int = 16
-  neighbours: int = 0
+  neighbours: int = 8
 # --- TSPConfig end
 
 
