@@ -52,15 +52,15 @@ def config_for(n: int, objective: Literal["path", "cycle"] = "path"
   # A step examines one node, so effort scales with n.
   if n <= 16:
     return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
-                     kick_span=6)
+                     chunk=64, kick_span=6)
   if n <= 32:
     return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
-                     kick_span=10)
+                     chunk=64, kick_span=10)
   if n <= 64:
     return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
-                     kick_span=16)
+                     chunk=64, kick_span=16)
   return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
-                   kick_span=24)
+                   chunk=64, kick_span=24)
 
 
 def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,

@@ -10,8 +10,9 @@ from kctss_jax import tsp
 from kctss_jax.types import TSPConfig
 
 BATCH, NODES = 6, 7
-# Small effort: enough for 7 nodes, cheap to compile and run.
-_SMALL = dict(population=4, children=2, steps=24, moves_per_round=1,
+# Small effort: enough for 7 nodes, cheap to compile and run (a step examines
+# one node, so 96 steps are about 14 sweeps over 7 nodes).
+_SMALL = dict(population=4, children=2, steps=96, moves_per_round=4,
               kick_span=3, chunk=8)
 TRACES = {"path": 0, "cycle": 0}
 
