@@ -51,15 +51,15 @@ def config_for(n: int, objective: Literal["path", "cycle"] = "path"
   """
   # A step examines one node, so effort scales with n.
   if n <= 16:
-    return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
+    return TSPConfig(objective=objective, steps=6 * n, moves_per_round=8,
                      chunk=64, kick_span=6)
   if n <= 32:
-    return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
+    return TSPConfig(objective=objective, steps=8 * n, moves_per_round=8,
                      chunk=64, kick_span=10)
   if n <= 64:
-    return TSPConfig(objective=objective, steps=16 * n, moves_per_round=8,
+    return TSPConfig(objective=objective, steps=8 * n, moves_per_round=8,
                      chunk=64, kick_span=16)
-  return TSPConfig(objective=objective, steps=12 * n, moves_per_round=8,
+  return TSPConfig(objective=objective, steps=6 * n, moves_per_round=8,
                    chunk=64, kick_span=24)
 
 
@@ -662,11 +662,18 @@ def solve(dist: jax.Array, mask: jax.Array, key: jax.Array,
     length: (B,) float32 objective length recomputed from ``dist``.
   """
   dist, mask = jnp.asarray(dist), jnp.asarray(mask, bool)
-  keys = _instance_keys(key, dist.shape[0])
-  # Chunks of instances keep the working set of the move scans in cache.
+  batch = dist.shape[0]
+  keys = _instance_keys(key, batch)
+  # Chunks of instances keep the working set of the move scans in cache. The
+  # batch is padded to whole chunks (copies of instance 0, dropped after), so
+  # lax.map compiles one chunk program and no separate remainder program.
+  chunk = min(config.chunk, batch)
+  extra = -batch % chunk
+  grow = lambda x: jnp.concatenate(
+      [x, jnp.broadcast_to(x[:1], (extra,) + x.shape[1:])])
   tours = jax.lax.map(
-      lambda args: _solve_one(*args, config), (dist, mask, keys),
-      batch_size=min(config.chunk, dist.shape[0]))
+      lambda args: _solve_one(*args, config),
+      (grow(dist), grow(mask), grow(keys)), batch_size=chunk)[:batch]
   return tours, tour_length(dist, tours, mask.at[:, 0].set(True),
                             config.objective)
 

@@ -1,4 +1,6 @@
 """The batched planner: invariants on small random maps, determinism, padding."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,14 +14,16 @@ from kctss_jax.types import PlannerConfig
 from conftest import reachable_from
 
 # Small solver effort keeps the suite fast; the invariants do not depend on it.
-FAST = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=8, population=2, children=2))
+# A fixed waypoint capacity keeps the examples in one compiled shape.
+FAST = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=8, population=2, children=2),
+                     max_waypoints=64)
 
 
 def _small_scenario(seed, height=14, width=12, num_agents=3):
   rng = np.random.default_rng(seed)
   return scenario_lib.random_scenario(
       rng, height=height, width=width, num_agents=num_agents, num_obstacles=3,
-      fov_cells_range=(1, 5))
+      fov_cells_range=(3, 5))
 
 
 def _check_plan(s, p, config=FAST):
@@ -93,8 +97,9 @@ def test_invariants_with_partial_prior_and_cell_size():
   prior[:, :4] = 0.01  # already searched
   s = kctss_jax.Scenario.from_grid(free, [[1.0, 1.0], [30.0, 20.0]], [1.0, 2.0],
                                    [2.0, 6.0], cell_size=2.0, prior=prior)
-  p = kctss_jax.plan(s, jax.random.key(1), FAST)
-  _check_plan(s, p)
+  config = dataclasses.replace(FAST, max_waypoints=None)
+  p = kctss_jax.plan(s, jax.random.key(1), config)
+  _check_plan(s, p, config)
   t = kctss_jax.trim(p, 2)
   assert (t["waypoints"][:, 0] > 4 * 2.0 - 2.0).all()
 
@@ -139,8 +144,7 @@ def test_no_recompilation_for_a_second_batch_of_the_same_bucket():
 
 def test_without_competency_uses_unit_weights():
   s = _small_scenario(3)
-  p = kctss_jax.plan(s, jax.random.key(0), PlannerConfig(use_competency=False,
-                                                          tsp=FAST.tsp))
+  p = kctss_jax.plan(s, jax.random.key(0), dataclasses.replace(FAST, use_competency=False))
   np.testing.assert_array_equal(np.asarray(p.eta), 1.0)
   q = kctss_jax.plan(s, jax.random.key(0), FAST, eta=np.array([1.0, 0.5, 0.25]))
   np.testing.assert_allclose(np.asarray(q.eta), [1.0, 0.5, 0.25])

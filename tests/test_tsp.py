@@ -181,3 +181,49 @@ def test_config_for_grows_with_size():
   small, large = tsp.config_for(16), tsp.config_for(128, "cycle")
   assert large.objective == "cycle" and small.objective == "path"
   assert large.steps * large.children >= small.steps * small.children
+
+
+def test_search_steps_keep_a_valid_tour_and_never_lengthen_it():
+  # The don't-look-bit search on compact indices: n valid of N nodes, with
+  # the tail slot at position n; the tour stays a permutation with fixed ends,
+  # its inverse stays exact, and every applied move shortens it.
+  rng = np.random.default_rng(6)
+  nodes, n = 14, 11
+  for objective in ("path", "cycle"):
+    dist = random_instances(rng, 1, nodes)[0]
+    order = np.arange(nodes, dtype=np.int32)
+    w = tsp._working_matrix(dist, order, np.int32(n), objective)
+    nbr = tsp._neighbours(w, np.int32(n), 5)
+    size = nodes + 1
+    tour = np.arange(size, dtype=np.int32)
+    tour[1:n] = 1 + rng.permutation(n - 1)
+    pos = np.asarray(tsp._inverse(tour))
+    active = np.arange(size) < n
+    step = jax.jit(lambda t, p, a: tsp._search_step(w, nbr, t, p, a,
+                                                    np.int32(n), 1e-6))
+    cost = float(tsp._path_cost(w, tour))
+    for _ in range(200):
+      tour, pos, active = (np.asarray(v) for v in step(tour, pos, active))
+      assert tour[0] == 0 and (tour[n:] == np.arange(n, size)).all()
+      assert sorted(tour.tolist()) == list(range(size))
+      np.testing.assert_array_equal(pos[tour], np.arange(size))
+      new_cost = float(tsp._path_cost(w, tour))
+      assert new_cost <= cost + 1e-5
+      cost = new_cost
+      if not active.any():
+        break
+    assert not active.any()   # 200 steps reach a local optimum of 11 nodes
+
+
+def test_batch_not_a_multiple_of_chunk():
+  # Padding the batch to whole chunks must not change any instance's tour.
+  rng = np.random.default_rng(7)
+  config = TSPConfig(objective="path", **_SMALL)
+  solve = jax.jit(tsp.solve, static_argnums=3)
+  dist = random_instances(rng, 11, NODES)          # chunk 8: 8 + 3
+  mask = random_masks(rng, 11, NODES)
+  keys = jax.random.split(jax.random.key(3), 11)
+  tours, lengths = solve(dist, mask, keys, config)
+  alone_tours, alone_lengths = solve(dist[-2:], mask[-2:], keys[-2:], config)
+  np.testing.assert_array_equal(np.asarray(tours[-2:]), alone_tours)
+  np.testing.assert_allclose(lengths[-2:], alone_lengths, rtol=1e-6)
