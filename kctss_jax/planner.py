@@ -217,9 +217,7 @@ def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
     return idx, node_mask, dist, key
 
   idx, node_mask, dist, cluster_keys = jax.vmap(one_cluster)(pairs)
-  tsp_config = config.tsp or tsp.config_for(num_nodes, config.tsp_objective)
-  tsp_config = dataclasses.replace(tsp_config, objective=config.tsp_objective)
-  tours, _ = tsp.solve(dist, node_mask, cluster_keys, tsp_config)
+  tours, _ = tsp.solve(dist, node_mask, cluster_keys, _tsp_config(num_nodes, config))
   fwd, rev = jax.vmap(_route_lengths)(dist, tours, node_mask)
   # Tour node j >= 1 is the cluster's waypoint idx[j - 1].
   node_to_wp = jnp.concatenate([jnp.full((idx.shape[0], 1), -1, idx.dtype), idx], axis=1)
@@ -228,16 +226,20 @@ def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
   return route, fwd, rev
 
 
-# Clusters of one node bucket go through `_stage_tsp` in chunks of a fixed
-# size, so each bucket compiles once whatever the number of clusters, and
-# padding wastes less than one chunk per bucket.
-_TSP_CHUNK = 16
+def _tsp_config(num_nodes: int, config: PlannerConfig) -> tsp.TSPConfig:
+  tsp_config = config.tsp or tsp.config_for(num_nodes, config.tsp_objective)
+  return dataclasses.replace(tsp_config, objective=config.tsp_objective)
 
 
-def _chunks(num: int):
-  """Yields (start, stop) chunks covering range(num)."""
-  for start in range(0, num, _TSP_CHUNK):
-    yield start, min(start + _TSP_CHUNK, num)
+def _chunks(num: int, size: int):
+  """Yields (start, stop) chunks of `size` covering range(num).
+
+  Clusters of one node bucket go through `_stage_tsp` in chunks of the
+  solver's own chunk size, so each bucket compiles once whatever the number of
+  clusters and padding wastes less than one chunk per bucket.
+  """
+  for start in range(0, num, size):
+    yield start, min(start + size, num)
 
 
 # ---------------------------------------------------------------- stage 4
@@ -354,8 +356,9 @@ def plan_batch(batch: Scenario, key: chex.Array,
   rev = np.zeros((b, num_agents), np.float32)
   for num_nodes in sorted(set(buckets[live].tolist())):
     pairs = np.argwhere((buckets == num_nodes) & live).astype(np.int32)  # (P, 2)
-    for start, stop in _chunks(len(pairs)):
-      chunk = np.full((_TSP_CHUNK, 2), -1, np.int32)
+    size = _tsp_config(num_nodes, config).chunk
+    for start, stop in _chunks(len(pairs), size):
+      chunk = np.full((size, 2), -1, np.int32)
       chunk[:stop - start] = pairs[start:stop]
       r, f, v = _stage_tsp(batch, alloc, jnp.asarray(chunk), keys, num_nodes, config)
       r, f, v = np.asarray(r), np.asarray(f), np.asarray(v)
