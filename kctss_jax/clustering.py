@@ -68,23 +68,28 @@ def _reseed(rc_f, wp_mask, reach, agent_mask, counts, best, centroids, min_point
   """Fresh centroids for live agents holding fewer than `min_points` waypoints.
 
   Agents are handled in index order; each takes the reachable waypoint with the
-  largest current weighted distance that no earlier agent took.
+  largest current weighted distance that no earlier agent took. The loop runs
+  once per starving agent (usually none), not once per agent: under `vmap` it
+  runs as long as the batch's most starving scenario needs.
   """
   num_agents = centroids.shape[0]
-  starving = agent_mask & (counts < min_points)
   enough = jnp.sum(wp_mask) >= min_points * jnp.sum(agent_mask)
+  starving = agent_mask & (counts < min_points) & enough
+  agents = jnp.arange(num_agents)
 
-  def body(k, carry):
-    centroids, taken = carry
+  def body(carry):
+    centroids, taken, pending = carry
+    k = jnp.argmax(pending)  # the first agent still waiting for a centroid
     score = jnp.where(reach[:, k] & wp_mask & ~taken, best, -jnp.inf)
     pick = jnp.argmax(score)
-    ok = starving[k] & enough & jnp.isfinite(score[pick])
-    centroids = centroids.at[k].set(jnp.where(ok, rc_f[pick], centroids[k]))
+    ok = jnp.isfinite(score[pick])
+    centroids = jnp.where((agents == k)[:, None] & ok, rc_f[pick][None, :], centroids)
     taken = taken.at[pick].set(taken[pick] | ok)
-    return centroids, taken
+    return centroids, taken, pending & (agents != k)
 
-  centroids, _ = jax.lax.fori_loop(
-      0, num_agents, body, (centroids, jnp.zeros(wp_mask.shape, bool)))
+  centroids, _, _ = jax.lax.while_loop(
+      lambda carry: jnp.any(carry[2]), body,
+      (centroids, jnp.zeros(wp_mask.shape, bool), starving))
   return centroids
 
 

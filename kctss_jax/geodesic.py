@@ -219,8 +219,12 @@ def distance_fields(free, sources_rc, source_mask, cell_size):
 # ---------------------------------------------------------------------------
 
 
-def _blocked_prefix_tables(free):
+def line_of_sight_tables(free):
   """Running counts of blocked cells along columns and along rows.
+
+  `segment_clear` and `travel_matrix` build these from the map; a caller that
+  tests many segments of one map (the planner, one travel matrix per agent)
+  builds them once and passes them in.
 
   Args:
     free: (H, W) bool.
@@ -252,7 +256,7 @@ def _segment_clear_cells(p, q, tables, shape, max_cells):
   Args:
     p: (..., 2) float32 one end (x, y) in cells.
     q: (..., 2) float32 the other end (x, y) in cells.
-    tables: output of `_blocked_prefix_tables`.
+    tables: output of `line_of_sight_tables`.
     shape: static (H, W) of the map.
     max_cells: static int, longest segment (in cells) that can be clear.
 
@@ -335,7 +339,7 @@ def segment_clear(p_xy, q_xy, free, cell_size, max_cells):
   p = jnp.asarray(p_xy, jnp.float32) / cell_size
   q = jnp.asarray(q_xy, jnp.float32) / cell_size
   p, q = jnp.broadcast_arrays(p, q)
-  return _segment_clear_cells(p, q, _blocked_prefix_tables(free), free.shape,
+  return _segment_clear_cells(p, q, line_of_sight_tables(free), free.shape,
                               max_cells)
 
 
@@ -356,7 +360,7 @@ def _floyd_warshall(dist):
 
 @functools.partial(jax.jit, static_argnames=("max_los_cells",))
 def travel_matrix(points_xy, mask, start_dist, free, cell_size,
-                  max_los_cells):
+                  max_los_cells, los_tables=None):
   """Obstacle-aware travel distances among a cluster's nodes.
 
   Node 0 is the agent's start, nodes 1.. are waypoints. Direct edges: node 0
@@ -380,6 +384,8 @@ def travel_matrix(points_xy, mask, start_dist, free, cell_size,
     cell_size: () float, metres per cell.
     max_los_cells: static int, longest waypoint-to-waypoint segment, in cells,
       tested for line of sight.
+    los_tables: optional `line_of_sight_tables(free)`, computed once by a
+      caller that builds many matrices on one map.
 
   Returns:
     (N, N) float32 symmetric distances in metres, zero diagonal; rows and
@@ -398,7 +404,10 @@ def travel_matrix(points_xy, mask, start_dist, free, cell_size,
   pair_index[ju, iu] = np.arange(n_pairs)
 
   p, q = points_xy[iu], points_xy[ju]
-  clear = segment_clear(p, q, free, cell_size, max_los_cells)
+  if los_tables is None:
+    los_tables = line_of_sight_tables(jnp.asarray(free, bool))
+  clear = _segment_clear_cells(p / cell_size, q / cell_size, los_tables,
+                               np.shape(free), max_los_cells)
   euclid = jnp.sqrt(jnp.sum((q - p) ** 2, axis=-1))
   pair_dist = jnp.concatenate(
       [jnp.where(clear, euclid, jnp.inf), jnp.full((1,), jnp.inf)])

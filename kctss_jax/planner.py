@@ -107,6 +107,9 @@ class _Allocation:
   start_dist: chex.Array     # (K, Wp) float32 geodesic start -> waypoint
   assignment: chex.Array     # (Wp,) int32, -1 padding
   sizes: chex.Array          # (K,) int32 waypoints per agent
+  order: chex.Array          # (Wp,) int32 waypoints grouped by agent, index order within
+  offset: chex.Array         # (K,) int32 where each agent's group starts in `order`
+  los_tables: chex.Array     # (2, n + 1, n) int32 geodesic.line_of_sight_tables(free)
   area_m2: chex.Array        # (K,) float32 allocated area
   eta_used: chex.Array       # (K,) float32 weights used by the clustering
   eta_paper: chex.Array      # (K,) float32 the paper's competency (for WAF)
@@ -141,10 +144,16 @@ def _allocate_one(scenario: Scenario, cov: _Coverage, eta_override,
   area = jax.ops.segment_sum(area_w, owner, num_segments=num_agents + 1)[:-1]
   sizes = jax.ops.segment_sum(mask.astype(jnp.int32), owner,
                               num_segments=num_agents + 1)[:-1]
+  # A stable sort keeps each agent's waypoints in index order, so its TSP
+  # nodes are one contiguous slice of `order`.
+  order = jnp.argsort(owner, stable=True).astype(jnp.int32)
+  offset = (jnp.cumsum(sizes) - sizes).astype(jnp.int32)
   xy = (rc[:, ::-1].astype(jnp.float32) + 0.5) * scenario.cell_size
   return _Allocation(rc=rc, xy=jnp.where(mask[:, None], xy, 0.0), mask=mask,
                      start_dist=start_dist, assignment=result.assignment,
-                     sizes=sizes, area_m2=area, eta_used=eta_used,
+                     sizes=sizes, order=order, offset=offset,
+                     los_tables=geodesic.line_of_sight_tables(scenario.free),
+                     area_m2=area, eta_used=eta_used,
                      eta_paper=eta_paper, iterations=result.iterations)
 
 
@@ -160,21 +169,33 @@ def _stage_allocate(batch, cov, eta, capacity, config):
 # ---------------------------------------------------------------- stage 3
 
 
-def _cluster_nodes(alloc: _Allocation, agent: chex.Array, start_xy: chex.Array,
-                   num_nodes: int):
-  """Nodes of one agent's TSP: its start, then its waypoints in index order."""
-  capacity = alloc.mask.shape[0]
-  member = (alloc.assignment == agent) & alloc.mask
-  order_key = jnp.where(member, jnp.arange(capacity), capacity + jnp.arange(capacity))
-  take = min(num_nodes - 1, capacity)
-  idx = jnp.argsort(order_key)[:take]
-  if take < num_nodes - 1:
-    idx = jnp.pad(idx, (0, num_nodes - 1 - take))
-  valid = jnp.arange(num_nodes - 1) < jnp.sum(member)
-  idx = jnp.where(valid, idx, 0)
-  points = jnp.concatenate([start_xy[None], alloc.xy[idx]], axis=0)
+def _cluster_nodes(alloc: _Allocation, b: chex.Array, agent: chex.Array,
+                   start_xy: chex.Array, num_nodes: int):
+  """Nodes of one agent's TSP: its start, then its waypoints in index order.
+
+  `alloc` is the whole batch's allocation; only the cluster's own entries are
+  gathered (a per-cluster copy of the scenario's tables would cost more than
+  the small TSPs themselves).
+
+  Args:
+    alloc: batched `_Allocation` (B, ...).
+    b: () int32 scenario index.
+    agent: () int32 agent index.
+    start_xy: (2,) the agent's start.
+    num_nodes: static node count N (start included).
+
+  Returns:
+    idx (N - 1,) waypoint indices (0 where padding), points (N, 2),
+    node_mask (N,), start_dist (N,) geodesic from the start.
+  """
+  capacity = alloc.mask.shape[1]
+  j = jnp.arange(num_nodes - 1)
+  valid = j < alloc.sizes[b, agent]
+  pos = jnp.clip(alloc.offset[b, agent] + j, 0, capacity - 1)
+  idx = jnp.where(valid, alloc.order[b, pos], 0)
+  points = jnp.concatenate([start_xy[None], alloc.xy[b, idx]], axis=0)
   start_dist = jnp.concatenate(
-      [jnp.zeros((1,)), jnp.where(valid, alloc.start_dist[agent, idx], 0.0)])
+      [jnp.zeros((1,)), jnp.where(valid, alloc.start_dist[b, agent, idx], 0.0)])
   node_mask = jnp.concatenate([jnp.ones((1,), bool), valid])
   return idx, points, node_mask, start_dist
 
@@ -206,13 +227,14 @@ def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
   def one_cluster(pair):
     b = jnp.maximum(pair[0], 0)
     agent = jnp.maximum(pair[1], 0)
-    scenario = jax.tree_util.tree_map(lambda x: x[b], batch)
-    cluster_alloc = jax.tree_util.tree_map(lambda x: x[b], alloc)
     idx, points, node_mask, start_dist = _cluster_nodes(
-        cluster_alloc, agent, scenario.agents_xy[agent], num_nodes)
+        alloc, b, agent, batch.agents_xy[b, agent], num_nodes)
     node_mask = (node_mask & (pair[1] >= 0)).at[0].set(True)
-    dist = geodesic.travel_matrix(points, node_mask, start_dist, scenario.free,
-                                  scenario.cell_size, config.max_los_cells)
+    # With the tables given, the map itself only lends its shape (XLA drops
+    # the unused gather).
+    dist = geodesic.travel_matrix(points, node_mask, start_dist, batch.free[b],
+                                  batch.cell_size[b], config.max_los_cells,
+                                  los_tables=alloc.los_tables[b])
     key = jax.random.fold_in(keys[b], agent)
     return idx, node_mask, dist, key
 
