@@ -1,7 +1,14 @@
-"""The `kctss` command: plan a batch of random scenarios and print a summary.
+"""The `kctss` command.
+
+With no subcommand it plans a batch of random scenarios and prints a summary:
 
   kctss                      # 16 random 48x48 scenarios, 6 agents each
   kctss --batch 64 --agents 10 --size 80 --seed 3 --json results/plan.json
+
+Subcommands:
+
+  kctss plan --scenario FILE --out DIR       # a TOML scenario file
+  kctss plan --map FILE --team FILE --out DIR  # a .map / ROS .yaml + a team
 """
 from __future__ import annotations
 
@@ -45,6 +52,24 @@ def build_parser() -> argparse.ArgumentParser:
                       help="cluster with eta = 1 (the paper's baseline)")
   parser.add_argument("--json", metavar="PATH",
                       help="also write the per-scenario results as JSON")
+  sub = parser.add_subparsers(dest="command", metavar="[COMMAND]",
+                              help="optional; without one, plan a random batch")
+  plan = sub.add_parser(
+      "plan", help="plan one scenario from files and write the plan",
+      description="Plan one scenario (a TOML scenario file, or a map file and "
+      "a TOML team file) and write plan.json, plan.csv, one ROS nav_msgs/Path "
+      "YAML per agent and plan.png to --out.")
+  plan.add_argument("--scenario", metavar="FILE",
+                    help="TOML scenario file (map, team, prior, mission)")
+  plan.add_argument("--map", metavar="FILE",
+                    help="MovingAI .map or ROS map_server .yaml (with --team)")
+  plan.add_argument("--team", metavar="FILE",
+                    help="TOML file with [[team]] tables (with --map)")
+  plan.add_argument("--out", metavar="DIR", required=True,
+                    help="output folder")
+  plan.add_argument("--seed", type=int, default=None,
+                    help="PRNG seed (default: the file's mission.seed)")
+  plan.add_argument("--no-png", action="store_true", help="skip the figure")
   return parser
 
 
@@ -78,8 +103,49 @@ def format_table(rows: list[dict]) -> str:
   return "\n".join(lines)
 
 
+def run_plan(args, parser) -> int:
+  """`kctss plan`: one scenario from files, plan files out."""
+  from kctss_jax import io as io_lib  # pylint: disable=g-import-not-at-top
+  if args.scenario and (args.map or args.team):
+    parser.error("plan: give either --scenario or --map with --team, not both")
+  if not args.scenario and not (args.map and args.team):
+    parser.error("plan: give --scenario FILE, or --map FILE and --team FILE")
+  try:
+    spec = (io_lib.load_scenario(args.scenario) if args.scenario
+            else io_lib.load_map_and_team(args.map, args.team))
+    if args.seed is not None:
+      spec.mission["seed"] = args.seed
+    h, w = spec.grid_map.shape
+    print(f"kctss plan: {len(spec.team)} agents on a {h}x{w} map "
+          f"({int(spec.grid_map.free.sum())} free cells) ...", file=sys.stderr,
+          flush=True)
+    t0 = time.perf_counter()
+    scenario, plan_, config = io_lib.plan_scenario(
+        spec, jax.random.key(spec.seed))
+    jax.block_until_ready(plan_)
+    elapsed = time.perf_counter() - t0
+    written = io_lib.write_plan(args.out, spec, scenario, plan_, config=config,
+                                png=not args.no_png)
+  except ValueError as e:
+    print(f"kctss plan: error: {e}", file=sys.stderr)
+    return 2
+  record = io_lib.load_plan(written["plan.json"])
+  print(f"{'agent':>12} {'waypts':>6} {'route_m':>9} {'finish_s':>9}")
+  for a in record["agents"]:
+    finish = a["arrival_s"][-1] if len(a["arrival_s"]) else 0.0
+    print(f"{a['name']:>12} {len(a['waypoints']):>6} {a['route_length_m']:>9.1f} "
+          f"{finish:>9.1f}")
+  print(f"\nmakespan {float(plan_.makespan_s):.1f} s, WAF {float(plan_.waf):.3f}; "
+        f"planned in {elapsed:.1f} s; wrote {', '.join(sorted(written))} to "
+        f"{args.out}")
+  return 0
+
+
 def main(argv=None) -> int:
-  args = build_parser().parse_args(argv)
+  parser = build_parser()
+  args = parser.parse_args(argv)
+  if args.command == "plan":
+    return run_plan(args, parser)
   rng = np.random.default_rng(args.seed)
   print(f"kctss: planning {args.batch} scenarios of {args.size}x{args.size} "
         f"cells, {args.agents} agents each ...", file=sys.stderr, flush=True)

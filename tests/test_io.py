@@ -1,0 +1,361 @@
+"""Scenario files in, plan files out: parsing, errors, prior, export round trips."""
+import csv
+import json
+import math
+import os
+import re
+
+import numpy as np
+import pytest
+
+from kctss_jax import io as io_lib
+from kctss_jax import maps
+
+# 6 x 10 picture at 0.5 m, top row first; a wall with a gap in the middle.
+PICTURE = np.full((6, 10), 254)
+PICTURE[1:5, 5] = 0
+PICTURE[2, 5] = 254
+PICTURE[0, 0] = 205  # unknown
+ORIGIN = (-3.0, 2.0)
+
+SCENARIO = """
+[map]
+file = "room.yaml"
+frame_id = "odom"
+
+[[team]]
+name = "fast"
+position = [-2.75, 2.25]
+speed_mps = 2.0
+fov_m = 1.0
+
+[[team]]
+name = "slow"
+position = [1.75, 4.75]
+speed_mps = 1.0
+fov_m = 1.0
+
+[mission]
+seed = 3
+"""
+
+
+def _ros_room(folder):
+  maps.write_pgm(os.path.join(folder, "room.pgm"), PICTURE, 255)
+  with open(os.path.join(folder, "room.yaml"), "w") as f:
+    f.write(f"image: room.pgm\nresolution: 0.5\norigin: [{ORIGIN[0]}, {ORIGIN[1]}, 0.0]\n"
+            "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+
+
+def _scenario_file(folder, text=SCENARIO, name="s.toml"):
+  path = os.path.join(folder, name)
+  with open(path, "w") as f:
+    f.write(text)
+  return path
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+  folder = str(tmp_path_factory.mktemp("scenario"))
+  _ros_room(folder)
+  spec = io_lib.load_scenario(_scenario_file(folder))
+  scenario, plan_, config = io_lib.plan_scenario(spec)
+  out = os.path.join(folder, "out")
+  written = io_lib.write_plan(out, spec, scenario, plan_, config=config)
+  return dict(folder=folder, spec=spec, scenario=scenario, plan=plan_,
+              written=written, out=out)
+
+
+# ---------------------------------------------------------------- reading
+
+
+def test_scenario_file_fields(tmp_path):
+  _ros_room(str(tmp_path))
+  spec = io_lib.load_scenario(_scenario_file(str(tmp_path)))
+  assert spec.names == ["fast", "slow"] and spec.seed == 3
+  assert spec.frame_id == "odom" and spec.grid_map.origin == (-3.0, 2.0, 0.0)
+  s = spec.to_scenario()
+  # World (-2.75, 2.25) is local (0.25, 0.25): cell (0, 0), the bottom-left pixel.
+  np.testing.assert_allclose(np.asarray(s.agents_xy), [[0.25, 0.25], [4.75, 2.75]])
+  np.testing.assert_array_equal(np.asarray(s.free), (PICTURE == 254)[::-1])
+  assert float(s.prior[0, 0]) == 0.5 and float(s.cell_size) == 0.5
+  assert spec.planner_config().use_competency
+
+
+def test_movingai_and_polygon_scenarios(tmp_path):
+  maps.save_movingai(tmp_path / "g.map", maps.GridMap(free=np.ones((4, 5), bool), cell_size=1))
+  spec = io_lib.load_scenario(_scenario_file(str(tmp_path), """
+[map]
+file = "g.map"
+cell_size = 2.0
+[[team]]
+position = [9.0, 7.0]
+speed_mps = 1
+fov_m = 2
+[mission]
+use_competency = false
+tsp_objective = "cycle"
+"""))
+  assert spec.grid_map.cell_size == 2.0 and spec.names == ["agent-0"]
+  config = spec.planner_config()
+  assert not config.use_competency and config.tsp_objective == "cycle"
+  spec = io_lib.load_scenario(_scenario_file(str(tmp_path), """
+[map]
+boundary = [[0, 0], [8, 0], [8, 6], [0, 6]]
+holes = [[[2, 2], [4, 2], [4, 4], [2, 4]]]
+cell_size = 1.0
+[[team]]
+position = [0.5, 0.5]
+speed_mps = 1
+fov_m = 2
+"""))
+  assert int(spec.grid_map.free.sum()) == 48 - 4
+
+
+def test_map_and_team_files(tmp_path):
+  _ros_room(str(tmp_path))
+  team = SCENARIO.split("\n[[team]]", 1)[1]
+  path = _scenario_file(str(tmp_path), "[map]\nunknown = \"free\"\n[[team]]" + team,
+                        "team.toml")
+  spec = io_lib.load_map_and_team(tmp_path / "room.yaml", path)
+  assert spec.names == ["fast", "slow"]
+  assert spec.grid_map.free[5, 0]  # the unknown pixel, let through
+
+
+def test_mixture_prior_hand_computed():
+  gm = maps.GridMap(free=np.ones((5, 7), bool), cell_size=1.0, origin=(10.0, 0.0, 0.0))
+  comps = [io_lib.PriorComponent(mean=(13.5, 2.5), sigma=(1.0, 2.0), weight=1.0)]
+  prior = io_lib.mixture_prior(gm, comps, peak=0.5, floor=0.1)
+  assert prior[2, 3] == pytest.approx(0.5)
+  # One cell right (dx = 1 sigma_x) and two up (dy = 1 sigma_y).
+  assert prior[2, 4] == pytest.approx(0.1 + 0.4 * math.exp(-0.5))
+  assert prior[4, 3] == pytest.approx(0.1 + 0.4 * math.exp(-0.5))
+  assert prior[4, 4] == pytest.approx(0.1 + 0.4 * math.exp(-1.0))
+  # Two components: weights normalised, densities divided by their spread.
+  comps.append(io_lib.PriorComponent(mean=(10.5, 0.5), sigma=(0.5, 0.5), weight=3.0))
+  prior = io_lib.mixture_prior(gm, comps)
+  g = lambda dx, dy, sx, sy: math.exp(-0.5 * ((dx / sx) ** 2 + (dy / sy) ** 2)) / (sx * sy)
+  at = lambda r, c: 0.25 * g(c - 3, r - 2, 1, 2) + 0.75 * g(c, r, 0.5, 0.5)
+  assert prior[0, 0] == pytest.approx(0.5)
+  assert prior[2, 3] == pytest.approx(0.5 * at(2, 3) / at(0, 0))
+
+
+def test_prior_from_file_and_blocked_cells(tmp_path):
+  _ros_room(str(tmp_path))
+  text = SCENARIO + """
+[prior]
+peak = 0.4
+[[prior.components]]
+mean = [-0.25, 3.75]
+sigma = [1.0, 1.0]
+"""
+  spec = io_lib.load_scenario(_scenario_file(str(tmp_path), text))
+  prior = np.asarray(spec.to_scenario().prior)
+  # World (-0.25, 3.75) is the centre of local cell (3, 5): the gap in the
+  # wall (picture row 2 of 6, counted from the top).
+  assert prior[3, 5] == pytest.approx(0.4)
+  assert prior[2, 5] == 0.0 and prior[4, 5] == 0.0  # the wall
+  assert prior[3, 6] == pytest.approx(0.4 * math.exp(-0.5 * 0.25))
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (("speed_mps = 2.0", "speed_mps = -2.0"), "`team[0].speed_mps`: must be > 0, got -2.0"),
+    (("speed_mps = 2.0", "speed_mps = \"fast\""), "`team[0].speed_mps`: must be a finite number, got 'fast'"),
+    (("fov_m = 1.0\n\n[[team]]", "\n[[team]]"), "`team[0].fov_m`: is required"),
+    (("position = [-2.75, 2.25]", "position = [-2.75]"), "`team[0].position`: must be a pair of finite numbers, got [-2.75]"),
+    (("position = [-2.75, 2.25]", "position = [-20.0, 2.25]"), "`team[0].position`: [-20.0, 2.25] lies outside the map"),
+    (("position = [1.75, 4.75]", "position = [-0.25, 4.25]"), "`team[1].position`: [-0.25, 4.25] lies on a blocked cell (row 4, col 5)"),
+    (("position = [-2.75, 2.25]", "position = [-2.75, 4.75]"), "`team[0].position`: [-2.75, 4.75] lies on a blocked cell"),
+    (("name = \"slow\"", "name = \"fast\""), "`team[1].name`: 'fast' is already the name of team[0]"),
+    (("name = \"slow\"", "name = \"a/b\""), "`team[1].name`: may hold only"),
+    (("speed_mps = 1.0", "speed_mps = 1.0\nspeed = 3"), "`team[1].speed`: unknown key"),
+    (("seed = 3", "seed = 1.5"), "`mission.seed`: must be a finite integer, got 1.5"),
+    (("seed = 3", "entropy_threshold = 0.9"), "`mission.entropy_threshold`: must be < ln 2"),
+    (("seed = 3", "tsp_objective = \"tour\""), "`mission.tsp_objective`: must be one of 'path', 'cycle', got 'tour'"),
+    (("seed = 3", "use_competency = 1"), "`mission.use_competency`: must be true or false, got 1"),
+    (("file = \"room.yaml\"", "file = \"none.yaml\""), "`map.file`: file 'none.yaml' not found"),
+    (("file = \"room.yaml\"", "file = \"room.png\""), "`map.format`: must be 'movingai' or 'ros'"),
+    (("frame_id = \"odom\"", "cell_size = 1.0"), "`map.cell_size`: a ROS map carries its own resolution"),
+    (("frame_id = \"odom\"", "rule = \"inside\""), "`map.rule`: applies to polygons only"),
+    (("file = \"room.yaml\"", "unknown = \"free\""), "`map`: give exactly one of `file`"),
+    (("[mission]", "[missions]"), "`missions`: unknown key"),
+    (("[[team]]\nname = \"fast\"", "[[teem]]\nname = \"fast\""), "`teem`: unknown key"),
+    (("frame_id = \"odom\"", "unknown = \"maybe\""), "`map.unknown`: must be one of 'blocked', 'free', got 'maybe'"),
+    (("seed = 3", "seed = 3\n[prior]\npeak = 0.5"), "`prior.components`: needs at least one"),
+    (("seed = 3", "seed = 3\n[prior]\n[[prior.components]]\nmean = [0, 3]\nsigma = 0"), "`prior.components[0].sigma`: must be > 0, got 0"),
+    (("seed = 3", "seed = 3\n[prior]\n[[prior.components]]\nmean = [0, 3]\nsigma = [1, -1]"), "`prior.components[0].sigma`: must be > 0, got [1, -1]"),
+    (("seed = 3", "seed = 3\n[prior]\npeak = 1.5\n[[prior.components]]\nmean = [0, 3]\nsigma = 1"), "`prior.peak`: must be <= 1, got 1.5"),
+    (("seed = 3", "seed = 3\n[prior]\n[[prior.components]]\nmean_latlon = [0, 3]\nsigma = 1"), "`prior.components[0].mean_latlon`: needs a map with crs"),
+    (("seed = 3", "seed = 3\n[prior]\n[[prior.components]]\nmean = [0, 3]\nsigma = 1\nweight = 0"), "`prior.components[0].weight`: must be > 0, got 0"),
+])
+def test_bad_scenario_files_name_key_and_value(tmp_path, edit, fragment):
+  _ros_room(str(tmp_path))
+  assert edit[0] in SCENARIO
+  path = _scenario_file(str(tmp_path), SCENARIO.replace(edit[0], edit[1], 1))
+  with pytest.raises(ValueError) as info:
+    io_lib.load_scenario(path)
+  assert str(info.value).startswith(path + ": "), str(info.value)
+  assert fragment in str(info.value), str(info.value)
+
+
+def test_bad_toml_and_polygon_errors(tmp_path):
+  path = _scenario_file(str(tmp_path), "[map\nfile = 1")
+  with pytest.raises(ValueError, match=re.escape(path) + ": not valid TOML"):
+    io_lib.load_scenario(path)
+  path = _scenario_file(str(tmp_path), """
+[map]
+boundary = [[0, 0], [4, 4], [4, 0], [0, 4]]
+cell_size = 1.0
+[[team]]
+position = [0.5, 0.5]
+speed_mps = 1
+fov_m = 2
+""")
+  with pytest.raises(ValueError, match=re.escape(path) + r": `map`: polygon is not simple"):
+    io_lib.load_scenario(path)
+  with pytest.raises(ValueError, match="cannot read"):
+    io_lib.load_scenario(tmp_path / "missing.toml")
+
+
+# ---------------------------------------------------------------- writing
+
+
+def test_written_files(planned):
+  assert sorted(planned["written"]) == ["path_fast.yaml", "path_slow.yaml", "plan.csv",
+                                        "plan.json", "plan.png"]
+  with open(planned["written"]["plan.png"], "rb") as f:
+    assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+  # No temporary file is left behind.
+  assert sorted(os.listdir(planned["out"])) == sorted(planned["written"])
+
+
+def _expected_routes(planned):
+  plan_ = planned["plan"]
+  routes = np.asarray(plan_.routes)
+  wps = np.asarray(plan_.waypoints, np.float64)
+  return [wps[r[r >= 0]] + np.array(ORIGIN) for r in routes]
+
+
+def test_json_round_trip_gives_the_same_routes(planned):
+  loaded = io_lib.load_plan(planned["written"]["plan.json"])
+  assert loaded["frame_id"] == "odom"
+  expected = _expected_routes(planned)
+  assert [a["name"] for a in loaded["agents"]] == ["fast", "slow"]
+  assert sum(len(e) for e in expected) == int(np.asarray(planned["plan"].waypoint_mask).sum())
+  for k, (a, want) in enumerate(zip(loaded["agents"], expected)):
+    np.testing.assert_array_equal(a["waypoints"], want)
+    np.testing.assert_array_equal(a["start"], planned["spec"].team[k].position)
+    assert a["route_length_m"] == float(planned["plan"].route_length_m[k])
+    # Arrival times: increasing, and the last one is the route at the speed.
+    t = a["arrival_s"]
+    assert len(t) == len(want) and np.all(np.diff(t) > 0)
+    speed = planned["spec"].team[k].speed_mps
+    assert t[-1] * speed == pytest.approx(a["route_length_m"], rel=1e-5)
+    # Every hop is at least the straight-line distance.
+    pts = np.concatenate([a["start"][None], a["waypoints"]])
+    straight = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert np.all(np.diff(np.concatenate([[0.0], t])) * speed >= straight - 1e-4)
+
+
+def test_csv_round_trip(planned):
+  from_csv = io_lib.load_plan(planned["written"]["plan.csv"])
+  from_json = io_lib.load_plan(planned["written"]["plan.json"])
+  for a, b in zip(from_csv["agents"], from_json["agents"]):
+    assert a["name"] == b["name"] and a["route_length_m"] == b["route_length_m"]
+    for key in ("start", "waypoints", "arrival_s"):
+      np.testing.assert_array_equal(a[key], b[key])
+  with open(planned["written"]["plan.csv"]) as f:
+    rows = list(csv.DictReader(f))
+  assert len(rows) == sum(len(a["waypoints"]) + 1 for a in from_json["agents"])
+
+
+def test_ros_path_yaml(planned):
+  loaded = io_lib.load_plan(planned["written"]["plan.json"])
+  for a in loaded["agents"]:
+    with open(planned["written"][f"path_{a['name']}.yaml"]) as f:
+      text = f.read()
+    assert text.startswith("header:\n") and 'frame_id: "odom"' in text
+    xs = [float(v) for v in re.findall(r"^        x: (\S+)$", text, re.M)]
+    ys = [float(v) for v in re.findall(r"^        y: (\S+)$", text, re.M)]
+    zs = [float(v) for v in re.findall(r"^        z: (\S+)$", text, re.M)]
+    ws = [float(v) for v in re.findall(r"^        w: (\S+)$", text, re.M)]
+    # Position and orientation lines alternate: x, y (position), x, y (quaternion).
+    pts = np.array(list(zip(xs[0::2], ys[0::2])))
+    want = np.concatenate([a["start"][None], a["waypoints"]])
+    np.testing.assert_array_equal(pts, want)
+    quat_z, quat_w = np.array(zs[1::2]), np.array(ws)
+    assert np.allclose(np.array(zs[0::2]), 0.0)
+    np.testing.assert_allclose(quat_z ** 2 + quat_w ** 2, 1.0)
+    yaw = 2 * np.arctan2(quat_z, quat_w)
+    step = np.diff(want, axis=0)
+    heading = np.arctan2(step[:, 1], step[:, 0])
+    np.testing.assert_allclose(np.cos(yaw[:-1] - heading), 1.0, atol=1e-9)
+    assert yaw[-1] == pytest.approx(yaw[-2])
+    secs = [int(v) for v in re.findall(r"^        secs: (\d+)$", text, re.M)]
+    assert secs == [int(t) for t in np.concatenate([[0.0], a["arrival_s"]])]
+
+
+def test_write_plan_is_all_or_nothing(planned, tmp_path, monkeypatch):
+  calls = []
+  original = maps.atomic_write
+
+  def failing(path, data):
+    calls.append(path)
+    if len(calls) == 1:
+      raise OSError("disk full")
+    original(path, data)
+
+  out = tmp_path / "out"
+  monkeypatch.setattr(maps, "atomic_write", failing)
+  with pytest.raises(OSError):
+    io_lib.write_plan(out, planned["spec"], planned["scenario"], planned["plan"], png=False)
+  assert not out.exists() or not os.listdir(out)
+
+
+def test_load_plan_errors(tmp_path):
+  bad = tmp_path / "p.json"
+  bad.write_text("{not json")
+  with pytest.raises(ValueError, match="p.json: not valid JSON"):
+    io_lib.load_plan(bad)
+  bad.write_text(json.dumps({"format": "other"}))
+  with pytest.raises(ValueError, match="`format`: expected 'kctss-plan', got 'other'"):
+    io_lib.load_plan(bad)
+  bad.write_text(json.dumps({"format": "kctss-plan", "agents": [{"name": "a"}]}))
+  with pytest.raises(ValueError, match=r"`agents\[0\]`: malformed"):
+    io_lib.load_plan(bad)
+
+
+def test_example_scenarios_load():
+  folder = os.path.join(os.path.dirname(__file__), "..", "experiments", "scenarios")
+  paths = sorted(p for p in os.listdir(folder) if p.endswith(".toml"))
+  assert paths
+  for name in paths:
+    spec = io_lib.load_scenario(os.path.join(folder, name))
+    s = spec.to_scenario()
+    assert np.asarray(s.free).shape == spec.grid_map.shape
+    assert len(spec.team) == np.asarray(s.speed_mps).shape[0]
+
+
+def test_latlon_polygon_scenario(tmp_path):
+  path = _scenario_file(str(tmp_path), """
+[map]
+crs = "latlon"
+boundary = [[0.0, 0.0], [0.0, 0.001], [0.001, 0.001], [0.001, 0.0]]
+cell_size = 10.0
+[[team]]
+position_latlon = [0.0005, 0.0005]
+speed_mps = 1
+fov_m = 20
+[prior]
+[[prior.components]]
+mean_latlon = [0.0005, 0.0005]
+sigma = 30.0
+""")
+  spec = io_lib.load_scenario(path)
+  a, f = 6378137.0, 1 / 298.257223563
+  e2 = f * (2 - f)
+  arc = math.radians(0.0005)
+  # At the equator: east = a * dlon, north = a (1 - e^2) * dlat (meridian radius).
+  np.testing.assert_allclose(spec.team[0].position, [a * arc, a * (1 - e2) * arc], rtol=1e-5)
+  np.testing.assert_allclose(spec.prior[0].mean, spec.team[0].position)
+  assert spec.grid_map.shape == (12, 12) and spec.grid_map.geo_origin == (0.0, 0.0)
