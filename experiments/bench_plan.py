@@ -52,7 +52,7 @@ def timed(fn, *args, **kwargs):
 
 def stage_split(batch, key, config):
   """Seconds per stage of one warm call."""
-  names = ["_stage_coverage", "_stage_allocate", "_stage_tsp", "_stage_select"]
+  names = ["_stage_coverage", "_stage_allocate", "_solve_clusters", "_stage_select"]
   orig = {n: getattr(planner, n) for n in names}
   spent = {n: 0.0 for n in names}
   def wrap(n):
@@ -68,7 +68,9 @@ def stage_split(batch, key, config):
   finally:
     for n in names:
       setattr(planner, n, orig[n])
-  return {n.removeprefix("_stage_"): round(v, 3) for n, v in spent.items()}
+  labels = dict(_stage_coverage="coverage", _stage_allocate="allocate",
+                _solve_clusters="tsp", _stage_select="select")
+  return {labels[n]: round(v, 3) for n, v in spent.items()}
 
 
 def main():
@@ -81,9 +83,13 @@ def main():
   parser.add_argument("--loop", type=int, default=8,
                       help="scenarios planned one by one with plan() for the ratio")
   parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--tsp-threads", type=int, default=None,
+                      help="threads running the TSP buckets (default: the planner's)")
   parser.add_argument("--out", default="results/bench_plan.json")
   args = parser.parse_args()
 
+  if args.tsp_threads is not None:
+    planner._TSP_WORKERS = args.tsp_threads
   rng = np.random.default_rng(args.seed)
   scenarios = [make_scenario(rng, args.size, args.agents, args.unit_fov)
                for _ in range(args.batch)]
@@ -118,7 +124,8 @@ def main():
       stage_s=split, traces=dict(planner.TRACE_COUNTS),
       waypoints_mean=float(np.asarray(plan.waypoint_mask).sum(1).mean()),
       makespan_s_mean=float(np.mean(plan.makespan_s)),
-      waf_mean=float(np.mean(plan.waf)), cpu_count=os.cpu_count())
+      waf_mean=float(np.mean(plan.waf)), cpu_count=os.cpu_count(),
+      tsp_threads=planner._TSP_WORKERS)
   print(json.dumps(result, indent=1))
   os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
   with open(args.out, "w") as f:

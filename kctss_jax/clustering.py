@@ -46,12 +46,22 @@ class Clustering:
 
 
 def _assign(rc_f, reach, eta, centroids):
-  """Nearest weighted centroid among the agents that reach each waypoint."""
-  d = jnp.linalg.norm(rc_f[:, None, :] - centroids[None, :, :], axis=-1)
+  """Nearest weighted centroid among the agents that reach each waypoint.
+
+  Ties go to the lowest agent index (as `argmin`). The index is found with
+  two plain reductions (the minimum, then the lowest index attaining it):
+  XLA's CPU `argmin` over a short axis ran about 8x slower.
+  """
+  diff = rc_f[:, None, :] - centroids[None, :, :]
+  d = jnp.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
   weighted = jnp.where(reach, eta[None, :] * d, jnp.inf)
-  assignment = jnp.argmin(weighted, axis=1).astype(jnp.int32)
-  best = jnp.take_along_axis(weighted, assignment[:, None], axis=1)[:, 0]
-  return assignment, best
+  best = jnp.min(weighted, axis=1)
+  num_agents = weighted.shape[1]
+  agents = jnp.arange(num_agents, dtype=jnp.int32)
+  assignment = jnp.min(jnp.where(weighted == best[:, None], agents, num_agents),
+                       axis=1)
+  # A row with no reachable agent (all inf) matches every column.
+  return jnp.minimum(assignment, num_agents - 1).astype(jnp.int32), best
 
 
 def _means(rc, wp_mask, assignment, centroids, num_agents):

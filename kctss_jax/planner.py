@@ -17,9 +17,11 @@ to pick the static capacities; each distinct capacity compiles once.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
 import math
+import os
 
 import chex
 import jax
@@ -41,6 +43,9 @@ from kctss_jax.types import Plan, PlannerConfig, Scenario
 # move) below a half while the number of compiled sizes stays small.
 _NODE_BUCKETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768,
                  1024, 1536, 2048)
+
+# Threads that compile and run the TSP buckets side by side.
+_TSP_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
 # Trace counters per stage, read by the tests to check compile-once behaviour.
 TRACE_COUNTS: dict[str, int] = {}
@@ -253,6 +258,59 @@ def _tsp_config(num_nodes: int, config: PlannerConfig) -> tsp.TSPConfig:
   return dataclasses.replace(tsp_config, objective=config.tsp_objective)
 
 
+def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
+  """All clusters `pairs` (P, 2) of one node bucket, in fixed-size chunks."""
+  size = _tsp_config(num_nodes, config).chunk
+  out = []
+  for start, stop in _chunks(len(pairs), size):
+    chunk = np.full((size, 2), -1, np.int32)
+    chunk[:stop - start] = pairs[start:stop]
+    out.append(_stage_tsp(batch, alloc, jnp.asarray(chunk), keys, num_nodes,
+                          config))
+  # Chunks are dispatched asynchronously; read them back once all are queued.
+  return [tuple(np.asarray(x)[:stop - start] for x in res)
+          for res, (start, stop) in zip(out, _chunks(len(pairs), size))]
+
+
+def _solve_clusters(batch, alloc, keys, sizes, live, config):
+  """Routes and open-path lengths of every live agent's cluster.
+
+  Buckets run on worker threads, largest first: XLA compiles and runs one
+  bucket while another is being compiled, and the small vectorised programs
+  of different buckets share the cores. Each cluster's result depends only on
+  its own inputs and key, so the schedule never changes a route.
+
+  Returns:
+    routes (B, K, R) int32 with -1 padding, forward and reverse open-path
+    lengths (B, K) float32.
+  """
+  b, num_agents = sizes.shape
+  buckets = np.where(live, np.vectorize(_node_bucket)(sizes + 1), 0)
+  route_len = max(int(buckets.max()) - 1, 1)
+  routes = np.full((b, num_agents, route_len), -1, np.int32)
+  fwd = np.zeros((b, num_agents), np.float32)
+  rev = np.zeros((b, num_agents), np.float32)
+  jobs = []
+  for num_nodes in sorted(set(buckets[live].tolist()), reverse=True):
+    pairs = np.argwhere((buckets == num_nodes) & live).astype(np.int32)  # (P, 2)
+    jobs.append((num_nodes, pairs))
+  workers = min(len(jobs), _TSP_WORKERS)
+  run = lambda job: _solve_bucket(batch, alloc, keys, job[1], job[0], config)
+  if workers > 1:
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+      results = list(pool.map(run, jobs))
+  else:
+    results = [run(job) for job in jobs]
+  for (num_nodes, pairs), chunks in zip(jobs, results):
+    size = _tsp_config(num_nodes, config).chunk
+    for (start, stop), (r, f, v) in zip(_chunks(len(pairs), size), chunks):
+      bi, ki = pairs[start:stop, 0], pairs[start:stop, 1]
+      routes[bi, ki, :num_nodes - 1] = r
+      fwd[bi, ki] = f
+      rev[bi, ki] = v
+  return routes, fwd, rev
+
+
 def _chunks(num: int, size: int):
   """Yields (start, stop) chunks of `size` covering range(num).
 
@@ -371,23 +429,7 @@ def plan_batch(batch: Scenario, key: chex.Array,
 
   sizes = np.asarray(alloc.sizes)                       # (B, K)
   live = np.asarray(batch.agent_mask)
-  buckets = np.where(live, [[_node_bucket(n + 1) for n in row] for row in sizes], 0)
-  route_len = max(int(buckets.max()) - 1, 1)
-  routes = np.full((b, num_agents, route_len), -1, np.int32)
-  fwd = np.zeros((b, num_agents), np.float32)
-  rev = np.zeros((b, num_agents), np.float32)
-  for num_nodes in sorted(set(buckets[live].tolist())):
-    pairs = np.argwhere((buckets == num_nodes) & live).astype(np.int32)  # (P, 2)
-    size = _tsp_config(num_nodes, config).chunk
-    for start, stop in _chunks(len(pairs), size):
-      chunk = np.full((size, 2), -1, np.int32)
-      chunk[:stop - start] = pairs[start:stop]
-      r, f, v = _stage_tsp(batch, alloc, jnp.asarray(chunk), keys, num_nodes, config)
-      r, f, v = np.asarray(r), np.asarray(f), np.asarray(v)
-      bi, ki = pairs[start:stop, 0], pairs[start:stop, 1]
-      routes[bi, ki, :num_nodes - 1] = r[:stop - start]
-      fwd[bi, ki] = f[:stop - start]
-      rev[bi, ki] = v[:stop - start]
+  routes, fwd, rev = _solve_clusters(batch, alloc, keys, sizes, live, config)
 
   fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
   max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))
