@@ -38,11 +38,14 @@ from kctss_jax import waypoints
 from kctss_jax.scenario import is_batched, stack
 from kctss_jax.types import Plan, PlannerConfig, Scenario
 
-# Cluster sizes (nodes, start included) are padded up to one of these: steps
-# of about 1.5x keep the padding (which the local search pays for at N^2 per
-# move) below a half while the number of compiled sizes stays small.
-_NODE_BUCKETS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768,
-                 1024, 1536, 2048)
+# Cluster sizes (nodes, start included) are padded up to a power of two, at
+# least 16. Each bucket compiles its own TSP program (about 8-10 s each on a
+# 2-core CPU); steps of 1.5x instead of 2x ran 12-17% faster on 64 scenarios
+# x 50 agents x 200x200 but compiled twice as many programs (10 against 5),
+# about 70 s more. The search effort follows each cluster's own size
+# (`TSPConfig.steps_per_node`), so padding costs only the wider arrays.
+_MIN_NODE_BUCKET = 16
+
 
 # Threads that compile and run the TSP buckets side by side.
 _TSP_WORKERS = max(1, min(4, os.cpu_count() or 1))
@@ -61,11 +64,8 @@ def _pow2(n: int) -> int:
 
 
 def _node_bucket(n: int) -> int:
-  """Smallest node bucket >= n (powers of two past the table)."""
-  for size in _NODE_BUCKETS:
-    if size >= n:
-      return size
-  return _pow2(n)
+  """Smallest node bucket >= n: a power of two, at least `_MIN_NODE_BUCKET`."""
+  return max(_MIN_NODE_BUCKET, _pow2(n))
 
 
 def _start_cells(scenario: Scenario) -> chex.Array:
@@ -293,6 +293,9 @@ def _solve_clusters(batch, alloc, keys, sizes, live, config):
   jobs = []
   for num_nodes in sorted(set(buckets[live].tolist()), reverse=True):
     pairs = np.argwhere((buckets == num_nodes) & live).astype(np.int32)  # (P, 2)
+    # Largest clusters first: a chunk's search runs as long as its largest
+    # instance, so chunks of similar sizes idle least.
+    pairs = pairs[np.argsort(-sizes[pairs[:, 0], pairs[:, 1]], kind="stable")]
     jobs.append((num_nodes, pairs))
   workers = min(len(jobs), _TSP_WORKERS)
   run = lambda job: _solve_bucket(batch, alloc, keys, job[1], job[0], config)

@@ -49,18 +49,20 @@ def config_for(n: int, objective: Literal["path", "cycle"] = "path"
   Returns:
     A `TSPConfig` whose effort grows with ``n``.
   """
-  # A step examines one node, so effort scales with n.
+  # A step examines one node, so effort scales with the instance's own
+  # number of valid nodes (`steps_per_node`): an instance padded into a
+  # larger bucket runs no more steps than it needs.
   if n <= 16:
-    return TSPConfig(objective=objective, steps=6 * n, moves_per_round=8,
-                     chunk=64, kick_span=6)
+    return TSPConfig(objective=objective, steps=0, steps_per_node=6,
+                     moves_per_round=8, chunk=64, kick_span=6)
   if n <= 32:
-    return TSPConfig(objective=objective, steps=8 * n, moves_per_round=8,
-                     chunk=64, kick_span=10)
+    return TSPConfig(objective=objective, steps=0, steps_per_node=8,
+                     moves_per_round=8, chunk=64, kick_span=10)
   if n <= 64:
-    return TSPConfig(objective=objective, steps=8 * n, moves_per_round=8,
-                     chunk=64, kick_span=16)
-  return TSPConfig(objective=objective, steps=6 * n, moves_per_round=8,
-                   chunk=64, kick_span=24)
+    return TSPConfig(objective=objective, steps=0, steps_per_node=8,
+                     moves_per_round=8, chunk=64, kick_span=16)
+  return TSPConfig(objective=objective, steps=0, steps_per_node=6,
+                   moves_per_round=8, chunk=64, kick_span=24)
 
 
 def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,
@@ -621,7 +623,10 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
     active = jnp.where(done[:, None], child_active, active)
     return slots, positions, active, pop, pop_costs
 
-  rounds = -(-config.steps // config.moves_per_round)
+  # A traced trip count (per instance, from its own n): under vmap the loop
+  # runs as long as the chunk's largest instance and the others hold still.
+  steps = config.steps + config.steps_per_node * n
+  rounds = (steps + config.moves_per_round - 1) // config.moves_per_round
   slots, _, _, pop, pop_costs = jax.lax.fori_loop(
       0, rounds, step, (slots, positions, active, pop, pop_costs))
   # Tours still under search count too: they are valid and may be the best.

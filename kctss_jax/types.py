@@ -80,6 +80,9 @@ class TSPConfig:
       new child.
     steps: local-search steps per child slot, the main effort knob; a step
       examines one node's candidate moves (don't-look bits).
+    steps_per_node: further steps per valid node of the instance, so that
+      the effort follows each instance's own size, not its padded size; an
+      instance runs ``steps + steps_per_node * n`` steps.
     moves_per_round: moves between two population updates; a slot whose
       search ends inside a round idles until the round ends.
     tournament_size: members drawn per parent selection.
@@ -98,6 +101,7 @@ class TSPConfig:
   population: int = 6
   children: int = 4
   steps: int = 128
+  steps_per_node: int = 0
   moves_per_round: int = 2
   tournament_size: int = 2
   crossover_rate: float = 0.3
@@ -150,3 +154,72 @@ class PlannerConfig:
   max_waypoints: int | None = None
   tsp_objective: Literal["path", "cycle"] = "path"
   tsp: TSPConfig | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class MissionConfig:
+  """Static settings of a mission simulation (hashable, jit-static).
+
+  Attributes:
+    mode: "coverage" ends when every reachable free cell's entropy is at most
+      `planner.entropy_threshold`; "search" ends when the target is detected.
+    dt_s: time step in seconds.
+    max_time_s: a mission still running at this time stops, incomplete.
+    motion: "holonomic" point or "unicycle" (turns in place at most at
+      `max_turn_rate_rps` before it drives along the next path segment).
+    max_turn_rate_rps: unicycle turn-rate limit in rad/s.
+    p_detect: P(detection | target in a seen cell).
+    p_false_alarm: P(detection | no target in a seen cell), < p_detect.
+    predict: the target's motion model for the predict step: "static" or
+      "constant_velocity" (at `target_velocity_mps`).
+    predict_noise_mps: std. dev. of the target's displacement noise per
+      second of a step (the displacement per step has std `noise * dt_s`);
+      0 with "static" skips the predict step.
+    target_velocity_mps: (vx, vy) of the constant-velocity model.
+    failure_timeout_s: the team notices a failed agent this long after it
+      stops, and then re-plans without it.
+    replan_share: the team re-plans when this share of the agents that got
+      waypoints in the last plan (and are not known to have failed) has
+      finished them; in (0, 1].
+    replan_check_s: the planning server checks the re-planning conditions
+      every this many seconds (rounded to whole steps); re-plans of all the
+      scenarios that need one at a check run as one batched planner call.
+    replan_batch: "full" pads the scenarios re-planned together to the whole
+      batch with blank rows (no waypoints), so the planner compiles for one
+      batch size; "pow2" pads to a power of two (less padding work, one set
+      of compilations per size).
+    planner: settings of the planner used for the first plan and re-plans.
+  """
+  mode: Literal["coverage", "search"] = "coverage"
+  dt_s: float = 0.5
+  max_time_s: float = 3600.0
+  motion: Literal["holonomic", "unicycle"] = "holonomic"
+  max_turn_rate_rps: float = 1.5707963267948966
+  p_detect: float = 0.9
+  p_false_alarm: float = 0.0
+  predict: Literal["static", "constant_velocity"] = "static"
+  predict_noise_mps: float = 0.0
+  target_velocity_mps: tuple[float, float] = (0.0, 0.0)
+  failure_timeout_s: float = 5.0
+  replan_share: float = 0.5
+  replan_check_s: float = 1.0
+  replan_batch: Literal["pow2", "full"] = "full"
+  planner: PlannerConfig = PlannerConfig()
+
+
+@chex.dataclass
+class MissionResult:
+  """The outcome of simulated missions, batch axis B first when batched.
+
+  T is the number of steps, ceil(max_time_s / dt_s); step t ends at time
+  (t + 1) * dt_s.
+  """
+  completion_time_s: chex.Array  # (B,) float32 time the mission stopped
+  complete: chex.Array           # (B,) bool, coverage reached / target found
+  found: chex.Array              # (B,) bool, the target was detected
+  coverage_curve: chex.Array     # (B, T) float32 share of reachable cells at or below the entropy threshold
+  distance_m: chex.Array         # (B, K) float32 path length travelled per agent
+  swept_area_m2: chex.Array      # (B, K) float32 area of the cells each agent's FoV covered
+  waf: chex.Array                # (B,) float32 WAF of the swept areas over the surviving agents
+  replans: chex.Array            # (B,) int32 re-plans after the first plan
+  target_xy: chex.Array          # (B, 2) float32 the target's (initial) position

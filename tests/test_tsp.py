@@ -180,7 +180,8 @@ def test_tour_length_on_a_known_square():
 def test_config_for_grows_with_size():
   small, large = tsp.config_for(16), tsp.config_for(128, "cycle")
   assert large.objective == "cycle" and small.objective == "path"
-  assert large.steps * large.children >= small.steps * small.children
+  effort = lambda c, n: (c.steps + c.steps_per_node * n) * c.children
+  assert effort(large, 128) >= effort(small, 16) > 0
 
 
 def test_search_steps_keep_a_valid_tour_and_never_lengthen_it():
