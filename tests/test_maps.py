@@ -12,11 +12,17 @@ from kctss_jax import maps
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
 MAP_FILES = sorted(glob.glob(os.path.join(SHARED, "maps", "*.map")))
 DATA = os.path.join(SHARED, "data")
+# The benchmark maps and SCoPP's survey area live beside the checkout, not in
+# the package; the tests that read them need that folder.
+needs_shared = pytest.mark.skipif(
+    not os.path.isdir(os.path.join(SHARED, "maps")),
+    reason="../shared (MovingAI maps, SCoPP data) is not beside the checkout")
 
 
 # ---------------------------------------------------------------- MovingAI
 
 
+@needs_shared
 def test_shipped_maps_are_present():
   assert len(MAP_FILES) >= 9
 
@@ -252,6 +258,7 @@ def test_latlon_tangent_plane():
                              rtol=1e-5, atol=1e-3)
 
 
+@needs_shared
 @pytest.mark.parametrize("crs", ["latlon", "metres"])
 def test_scopp_polygon(crs):
   with open(os.path.join(DATA, "scopp_baseline.json")) as f:
