@@ -7,7 +7,9 @@ from kctss_jax.types import Plan, PlannerConfig, Scenario, TSPConfig
 # The planner pulls in every kernel; load it on first use so that importing one
 # kernel module stays light.
 _LAZY = {"plan": "kctss_jax.planner", "plan_batch": "kctss_jax.planner",
-         "trim": "kctss_jax.planner"}
+         "trim": "kctss_jax.planner", "simulate": "kctss_jax.mission",
+         "simulate_batch": "kctss_jax.mission", "gmm_prior": "kctss_jax.belief",
+         "MissionConfig": "kctss_jax.types", "MissionResult": "kctss_jax.types"}
 
 
 def __getattr__(name):
@@ -16,6 +18,8 @@ def __getattr__(name):
   raise AttributeError(f"module 'kctss_jax' has no attribute {name!r}")
 
 
-__all__ = ["Plan", "PlannerConfig", "Scenario", "TSPConfig", "plan",
-           "plan_batch", "random_scenario", "stack", "trim", "unstack"]
+__all__ = ["MissionConfig", "MissionResult", "Plan", "PlannerConfig",
+           "Scenario", "TSPConfig", "gmm_prior", "plan", "plan_batch",
+           "random_scenario", "simulate", "simulate_batch", "stack", "trim",
+           "unstack"]
 __version__ = "0.1.0"

@@ -1,0 +1,121 @@
+"""Benchmark of `simulate_batch`: whole missions with a failure each, one call.
+
+Default: 256 scenarios x 10 heterogeneous agents x 80x80 grids with
+rectangular obstacles, coverage mode, one random agent failing at a random
+time in each mission. The first call compiles (the planner once per sub-batch
+bucket, the time loop, the path builder); the warm calls repeat it with the
+same inputs. Prints compile time (first call minus the median warm call),
+warm run time (median), time per mission, planner calls and scenarios
+planned, the split between planning, path building and the time loop,
+completion times, re-plans, WAF, and every incomplete mission.
+
+  python experiments/bench_mission.py [--batch 256 --agents 10 --size 80]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import time
+
+import jax
+import numpy as np
+
+import kctss_jax
+from kctss_jax import mission
+from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
+
+
+def make_scenario(rng, size, num_agents):
+  """Map with size // 10 rectangles; speeds 0.5-2 m/s; FoVs 3, 5 or 7 cells."""
+  free = np.ones((size, size), bool)
+  for _ in range(size // 10):
+    h, w = rng.integers(2, size // 8, 2)
+    r, c = rng.integers(0, size - h), rng.integers(0, size - w)
+    free[r:r + h, c:c + w] = False
+  free &= kctss_jax.scenario.largest_region(free)
+  cells = np.argwhere(free)
+  pick = cells[rng.choice(len(cells), num_agents, replace=False)]
+  xy = pick[:, ::-1] + 0.5
+  speed = rng.uniform(0.5, 2.0, num_agents)
+  fov = rng.choice([3.0, 5.0, 7.0], num_agents)
+  fov[0] = 3.0  # the unit FoV is the team's smallest
+  return kctss_jax.Scenario.from_grid(free, xy, speed, fov)
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--batch", type=int, default=256)
+  parser.add_argument("--agents", type=int, default=10)
+  parser.add_argument("--size", type=int, default=80)
+  parser.add_argument("--repeats", type=int, default=2)
+  parser.add_argument("--tsp-steps", type=int, default=16)
+  parser.add_argument("--replan-share", type=float, default=0.5)
+  parser.add_argument("--check-s", type=float, default=5.0)
+  parser.add_argument("--seed", type=int, default=0)
+  parser.add_argument("--out", default="results/bench_mission.json")
+  args = parser.parse_args()
+
+  rng = np.random.default_rng(args.seed)
+  scenarios = [make_scenario(rng, args.size, args.agents) for _ in range(args.batch)]
+  batch = kctss_jax.stack(scenarios)
+  failures = np.full((args.batch, args.agents), np.inf)
+  who = rng.integers(0, args.agents, args.batch)
+  when = rng.uniform(0.0, 150.0, args.batch)
+  failures[np.arange(args.batch), who] = when
+  config = MissionConfig(
+      replan_share=args.replan_share, replan_check_s=args.check_s,
+      planner=PlannerConfig(tsp=TSPConfig(steps=args.tsp_steps, population=4,
+                                          children=2, chunk=16)))
+  key = jax.random.key(args.seed)
+
+  def run():
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(kctss_jax.simulate_batch(batch, key, config, failures))
+    return time.perf_counter() - t0, out, dict(mission.STATS)
+
+  first, result, _ = run()
+  print(f"  first call (with compilation): {first:.1f} s", flush=True)
+  runs, stats = [], None
+  for i in range(args.repeats):
+    dt, result, stats = run()
+    runs.append(dt)
+    print(f"  warm run {i + 1}/{args.repeats}: {dt:.1f} s  {stats}", flush=True)
+  run_s = statistics.median(runs)
+
+  complete = np.asarray(result.complete)
+  times = np.asarray(result.completion_time_s)
+  incomplete = [dict(index=int(i), time_s=float(times[i]), failed_agent=int(who[i]),
+                     failure_s=float(when[i]),
+                     coverage=float(np.asarray(result.coverage_curve)[i, -1]))
+                for i in np.flatnonzero(~complete)]
+  out = dict(
+      batch=args.batch, agents=args.agents, size=args.size,
+      config=dict(tsp_steps=args.tsp_steps, replan_share=args.replan_share,
+                  replan_check_s=args.check_s, dt_s=config.dt_s,
+                  p_detect=config.p_detect, p_false_alarm=config.p_false_alarm,
+                  failure_timeout_s=config.failure_timeout_s),
+      first_call_s=first, compile_s=first - run_s, run_s=run_s, runs_s=runs,
+      per_mission_s=run_s / args.batch,
+      planner_calls=stats["planner_calls"],
+      scenarios_planned=stats["scenarios_planned"],
+      scenarios_planned_padded=stats["scenarios_planned_padded"],
+      segments=stats["segments"],
+      split_s=dict(plan=stats["plan_s"], paths=stats["paths_s"], loop=stats["loop_s"]),
+      completion_time_s=dict(mean=float(times.mean()), median=float(np.median(times)),
+                             max=float(times.max())),
+      replans=dict(mean=float(np.mean(result.replans)), max=int(np.max(result.replans))),
+      waf_mean=float(np.mean(result.waf)),
+      incomplete=incomplete, num_incomplete=len(incomplete),
+      peak_rss_gb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+      cpu_count=os.cpu_count())
+  print(json.dumps(out, indent=1))
+  os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+  with open(args.out, "w") as f:
+    json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()
