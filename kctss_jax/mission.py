@@ -13,7 +13,8 @@ check -- every `config.replan_check_s` -- where some scenario needs a re-plan
 (the paper's Section III.I: a failure noticed after `failure_timeout_s`, a
 share `replan_share` of the working team finished, the prior changed). The
 host plans only those scenarios, with `planner.plan_batch` on a sub-batch
-padded to a power-of-two size (the planner compiles once per bucket): the
+padded with blank rows to the whole batch size (or to a power of two,
+`config.replan_batch`; the planner compiles once per size): the
 current belief is the prior, the agents not known to have failed are live, at
 their current positions. Then the loop resumes. `STATS` counts planner calls.
 
