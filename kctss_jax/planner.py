@@ -221,13 +221,17 @@ def _route_lengths(dist, tour, node_mask):
 
 
 @functools.partial(jax.jit, static_argnames=("num_nodes", "config"))
-def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
-  """TSPs of the clusters `pairs` (C, 2) = (scenario, agent); -1 = empty slot.
+def _stage_travel(batch, alloc, pairs, keys, num_nodes, config):
+  """Travel matrices of the clusters `pairs` (C, 2) = (scenario, agent).
 
-  Returns the routes (C, num_nodes - 1) as waypoint indices with -1 padding,
-  and the forward and reverse open-path lengths (C,).
+  The part of the TSP stage that reads the batch (so it compiles per batch
+  size); `_stage_tsp` then solves on per-cluster arrays alone.
+
+  Returns:
+    idx (C, N - 1) waypoint indices, node_mask (C, N), dist (C, N, N),
+    keys (C,) one per cluster (`fold_in(scenario key, agent)`).
   """
-  _count_trace("tsp")
+  _count_trace("travel")
 
   def one_cluster(pair):
     b = jnp.maximum(pair[0], 0)
@@ -243,7 +247,21 @@ def _stage_tsp(batch, alloc, pairs, keys, num_nodes, config):
     key = jax.random.fold_in(keys[b], agent)
     return idx, node_mask, dist, key
 
-  idx, node_mask, dist, cluster_keys = jax.vmap(one_cluster)(pairs)
+  return jax.vmap(one_cluster)(pairs)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _stage_tsp(idx, node_mask, dist, cluster_keys, config):
+  """TSPs of one chunk of clusters, independent of the batch they came from.
+
+  Its shapes are the chunk's only, so each node bucket compiles once for
+  every batch size (a re-plan of a few scenarios reuses the program).
+
+  Returns the routes (C, N - 1) as waypoint indices with -1 padding, and the
+  forward and reverse open-path lengths (C,).
+  """
+  _count_trace("tsp")
+  num_nodes = dist.shape[1]
   tours, _ = tsp.solve(dist, node_mask, cluster_keys, _tsp_config(num_nodes, config))
   fwd, rev = jax.vmap(_route_lengths)(dist, tours, node_mask)
   # Tour node j >= 1 is the cluster's waypoint idx[j - 1].
@@ -265,8 +283,9 @@ def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
   for start, stop in _chunks(len(pairs), size):
     chunk = np.full((size, 2), -1, np.int32)
     chunk[:stop - start] = pairs[start:stop]
-    out.append(_stage_tsp(batch, alloc, jnp.asarray(chunk), keys, num_nodes,
-                          config))
+    travel = _stage_travel(batch, alloc, jnp.asarray(chunk), keys, num_nodes,
+                           config)
+    out.append(_stage_tsp(*travel, config))
   # Chunks are dispatched asynchronously; read them back once all are queued.
   return [tuple(np.asarray(x)[:stop - start] for x in res)
           for res, (start, stop) in zip(out, _chunks(len(pairs), size))]
@@ -317,7 +336,7 @@ def _solve_clusters(batch, alloc, keys, sizes, live, config):
 def _chunks(num: int, size: int):
   """Yields (start, stop) chunks of `size` covering range(num).
 
-  Clusters of one node bucket go through `_stage_tsp` in chunks of the
+  Clusters of one node bucket go through the TSP stage in chunks of the
   solver's own chunk size, so each bucket compiles once whatever the number of
   clusters and padding wastes less than one chunk per bucket.
   """

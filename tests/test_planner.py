@@ -177,3 +177,20 @@ def test_waf_is_zero_for_a_split_in_proportion_to_ability():
   assert float(metrics.waf(10.0 * rate, eta, mask)) == pytest.approx(0.0, abs=1e-6)
   assert float(metrics.waf(jnp.array([10.0, 10.0, 10.0]), eta, mask)) > 0.3
   assert float(metrics.waf(jnp.array([5.0, 0.0, 0.0]), eta, jnp.array([True, False, False]))) == 0.0
+
+
+def test_tsp_programs_are_shared_across_batch_sizes():
+  rng = np.random.default_rng(2)
+  make = lambda n: kctss_jax.stack(
+      [scenario_lib.random_scenario(rng, height=12, width=12, num_agents=3,
+                                    num_obstacles=0, fov_cells_range=(3, 3))
+       for _ in range(n)], pad_to=(12, 12, 4))
+  config = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=4, population=2, children=2),
+                         max_waypoints=32)
+  kctss_jax.plan_batch(make(3), jax.random.key(0), config)
+  before = dict(planner.TRACE_COUNTS)
+  kctss_jax.plan_batch(make(2), jax.random.key(1), config)
+  # A new batch size retraces the stages that read the batch, but the TSP
+  # solve works on chunks of clusters and is reused.
+  assert planner.TRACE_COUNTS["tsp"] == before["tsp"]
+  assert planner.TRACE_COUNTS["travel"] > before["travel"]
