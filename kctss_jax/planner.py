@@ -287,8 +287,9 @@ def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
                            config)
     out.append(_stage_tsp(*travel, config))
   # Chunks are dispatched asynchronously; read them back once all are queued.
-  return [tuple(np.asarray(x)[:stop - start] for x in res)
-          for res, (start, stop) in zip(out, _chunks(len(pairs), size))]
+  # Returns routes (P, num_nodes - 1), forward and reverse lengths (P,).
+  return tuple(np.concatenate([np.asarray(res[i]) for res in out])[:len(pairs)]
+               for i in range(3))
 
 
 def _solve_clusters(batch, alloc, keys, sizes, live, config):
@@ -323,13 +324,11 @@ def _solve_clusters(batch, alloc, keys, sizes, live, config):
       results = list(pool.map(run, jobs))
   else:
     results = [run(job) for job in jobs]
-  for (num_nodes, pairs), chunks in zip(jobs, results):
-    size = _tsp_config(num_nodes, config).chunk
-    for (start, stop), (r, f, v) in zip(_chunks(len(pairs), size), chunks):
-      bi, ki = pairs[start:stop, 0], pairs[start:stop, 1]
-      routes[bi, ki, :num_nodes - 1] = r
-      fwd[bi, ki] = f
-      rev[bi, ki] = v
+  for (num_nodes, pairs), (r, f, v) in zip(jobs, results):
+    bi, ki = pairs[:, 0], pairs[:, 1]
+    routes[bi, ki, :num_nodes - 1] = r
+    fwd[bi, ki] = f
+    rev[bi, ki] = v
   return routes, fwd, rev
 
 
