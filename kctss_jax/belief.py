@@ -86,7 +86,8 @@ def bayes_update(belief: chex.Array, seen: chex.Array, detected: chex.Array,
 
 def bayes_update_counts(belief: chex.Array, readings: chex.Array,
                         detections: chex.Array, p_detect: float,
-                        p_false_alarm: float) -> chex.Array:
+                        p_false_alarm: float, *,
+                        max_readings: int | None = None) -> chex.Array:
   """Bayes' rule for several independent binary readings per cell.
 
   The same as applying `bayes_update` once per reading, in any order.
@@ -97,15 +98,29 @@ def bayes_update_counts(belief: chex.Array, readings: chex.Array,
     detections: (H, W) int32 how many of them were detections (<= readings).
     p_detect: P(detection | target in cell).
     p_false_alarm: P(detection | target not in cell).
+    max_readings: optional static bound on `readings`; with it the
+      likelihoods are looked up in (n + 1)^2 tables instead of computed by
+      `power` per cell (the same values, rounded once from float64).
 
   Returns:
     (H, W) posterior; unchanged where `readings` is 0.
   """
-  d = detections.astype(jnp.float32)
-  miss = (readings - detections).astype(jnp.float32)
-  # 0 ** 0 is 1, so a probability of 0 or 1 only counts where it is used.
-  like_target = jnp.power(p_detect, d) * jnp.power(1.0 - p_detect, miss)
-  like_empty = jnp.power(p_false_alarm, d) * jnp.power(1.0 - p_false_alarm, miss)
+  if max_readings is not None:
+    n = max_readings + 1
+    d_grid, m_grid = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    # numpy's 0.0 ** 0 is 1, as a probability of 0 or 1 needs where unused.
+    table_t = (np.float64(p_detect) ** d_grid * (1.0 - np.float64(p_detect)) ** m_grid)
+    table_e = (np.float64(p_false_alarm) ** d_grid *
+               (1.0 - np.float64(p_false_alarm)) ** m_grid)
+    flat = jnp.clip(detections, 0, n - 1) * n + jnp.clip(readings - detections, 0, n - 1)
+    like_target = jnp.asarray(table_t.reshape(-1), jnp.float32)[flat]
+    like_empty = jnp.asarray(table_e.reshape(-1), jnp.float32)[flat]
+  else:
+    d = detections.astype(jnp.float32)
+    miss = (readings - detections).astype(jnp.float32)
+    # 0 ** 0 is 1, so a probability of 0 or 1 only counts where it is used.
+    like_target = jnp.power(p_detect, d) * jnp.power(1.0 - p_detect, miss)
+    like_empty = jnp.power(p_false_alarm, d) * jnp.power(1.0 - p_false_alarm, miss)
   num = like_target * belief
   den = num + like_empty * (1.0 - belief)
   posterior = jnp.where(den > 0, num / jnp.maximum(den, 1e-30), belief)

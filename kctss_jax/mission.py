@@ -125,36 +125,65 @@ def draw_detections(u, readings, present, p_detect, p_false_alarm, num_agents):
                  axis=-1).astype(jnp.int32)
 
 
-def fov_seen(shape, xy, fov_m, sensing, free, cell_size):
-  """Cells inside each sensing agent's square FoV.
+def fov_window_side(max_fov_m: float, cell_size: float) -> int:
+  """Static side S of a window that holds any FoV of side <= `max_fov_m`.
+
+  The cell centres inside a closed interval of length L cells are at most
+  floor(L) + 1 consecutive cells; the window starts at the floor of the
+  interval's lower end, so one more cell covers the rounding of that floor.
+  """
+  return int(math.floor(max_fov_m / cell_size + 2e-4)) + 2
+
+
+def fov_windows(xy, fov_m, sensing, free, cell_size, window: int):
+  """Cells inside each sensing agent's square FoV, as S x S windows.
+
+  Selects exactly the cells of `belief.fov_mask` on free cells (the same
+  centre test), but only looks at the S x S cells around each agent instead
+  of the whole map.
 
   Args:
-    shape: static (H, W).
-    xy: (K, 2) positions.
-    fov_m: (K,) FoV sides.
+    xy: (K, 2) positions in metres.
+    fov_m: (K,) FoV sides in metres.
     sensing: (K,) bool, agents that take a reading.
     free: (H, W) bool.
     cell_size: () metres per cell.
+    window: static S from `fov_window_side` for the largest FoV.
 
   Returns:
-    (K, H, W) bool (the same cells as `belief.fov_mask`, on free cells).
+    rows (K, S, S) int32 and cols (K, S, S) int32 cell indices, and
+    valid (K, S, S) bool: the cell is on the map, free and inside the FoV of
+    a sensing agent. Invalid entries have rows = H (out of range, so scatters
+    with mode="drop" skip them).
   """
-  h, w = shape
+  h, w = free.shape
   half = 0.5 * fov_m + 1e-4 * cell_size
-  cx = (jnp.arange(w, dtype=jnp.float32) + 0.5) * cell_size
-  cy = (jnp.arange(h, dtype=jnp.float32) + 0.5) * cell_size
-  in_col = jnp.abs(cx[None, :] - xy[:, 0:1]) <= half[:, None]   # (K, W)
-  in_row = jnp.abs(cy[None, :] - xy[:, 1:2]) <= half[:, None]   # (K, H)
-  return (in_row[:, :, None] & in_col[:, None, :] & sensing[:, None, None]
-          & free[None])
+  start = jnp.floor((xy - half[:, None]) / cell_size - 0.5).astype(jnp.int32)  # (K, 2)
+  offs = jnp.arange(window, dtype=jnp.int32)
+  cols = start[:, 0:1] + offs[None]                               # (K, S)
+  rows = start[:, 1:2] + offs[None]                               # (K, S)
+  cx = (cols.astype(jnp.float32) + 0.5) * cell_size
+  cy = (rows.astype(jnp.float32) + 0.5) * cell_size
+  in_col = (jnp.abs(cx - xy[:, 0:1]) <= half[:, None]) & (cols >= 0) & (cols < w)
+  in_row = (jnp.abs(cy - xy[:, 1:2]) <= half[:, None]) & (rows >= 0) & (rows < h)
+  rr = jnp.broadcast_to(rows[:, :, None], (rows.shape[0], window, window))
+  cc = jnp.broadcast_to(cols[:, None, :], rr.shape)
+  on_free = free[jnp.clip(rr, 0, h - 1), jnp.clip(cc, 0, w - 1)]
+  valid = in_row[:, :, None] & in_col[:, None, :] & on_free & sensing[:, None, None]
+  return jnp.where(valid, rr, h), cc, valid
 
 
-def _sense(state_belief, swept, sx, xy, sensing, key, config: MissionConfig):
+def _sense(state_belief, swept, sx, xy, sensing, key, config: MissionConfig,
+           window: int):
   """One sensing round of one scenario: Bayes update, swept cells, detection."""
   shape = state_belief.shape
   k = xy.shape[0]
-  seen = fov_seen(shape, xy, sx.fov, sensing, sx.free, sx.cell_size)
-  readings = jnp.sum(seen, axis=0, dtype=jnp.int32)             # (H, W)
+  rows, cols, valid = fov_windows(xy, sx.fov, sensing, sx.free, sx.cell_size,
+                                  window)
+  readings = jnp.zeros(shape, jnp.int32).at[rows, cols].add(
+      valid.astype(jnp.int32), mode="drop")                      # (H, W)
+  agent = jnp.broadcast_to(jnp.arange(k)[:, None, None], rows.shape)
+  swept = swept.at[agent, rows, cols].set(True, mode="drop")
   tr, tc = sx.target_rc[0], sx.target_rc[1]
   n_target = readings[tr, tc]
   if config.p_false_alarm == 0.0:
@@ -170,8 +199,9 @@ def _sense(state_belief, swept, sx, xy, sensing, key, config: MissionConfig):
                                  config.p_false_alarm, k)
     d_target = detections[tr, tc]
   new_belief = belief_lib.bayes_update_counts(
-      state_belief, readings, detections, config.p_detect, config.p_false_alarm)
-  return new_belief, swept | seen, d_target > 0
+      state_belief, readings, detections, config.p_detect, config.p_false_alarm,
+      max_readings=k)
+  return new_belief, swept, d_target > 0
 
 
 def _covered_share(b, sx, threshold):
@@ -191,7 +221,7 @@ def _reweight(b, old, new):
 
 
 def _step_one(st: _State, sx: _Static, step, config: MissionConfig,
-              substeps: int, kernels):
+              substeps: int, kernels, window: int):
   """Advances one scenario by one step (vmapped over the batch)."""
   dt = config.dt_s
   t0 = step.astype(jnp.float32) * dt
@@ -215,7 +245,8 @@ def _step_one(st: _State, sx: _Static, step, config: MissionConfig,
 
   sensing = active & sx.agent_mask & (sx.fail_time > t1)
   b, swept, detected = _sense(b, st.swept, sx, pos, sensing,
-                              jax.random.fold_in(sx.sense_key, step + 1), config)
+                              jax.random.fold_in(sx.sense_key, step + 1), config,
+                              window)
   share, all_covered = _covered_share(b, sx, config.planner.entropy_threshold)
   found_now = active & detected
   done_cover = all_covered if config.mode == "coverage" else st.found | found_now
@@ -260,9 +291,9 @@ def _predict_kernels(config: MissionConfig, cell_size: float):
 
 
 @functools.partial(jax.jit, static_argnames=("config", "substeps", "num_steps",
-                                             "check_every", "kernels"))
+                                             "check_every", "kernels", "window"))
 def _run(st: _State, sx: _Static, curve, step, config: MissionConfig,
-         substeps: int, num_steps: int, check_every: int, kernels):
+         substeps: int, num_steps: int, check_every: int, kernels, window: int):
   """Steps the batch until a check with a pending re-plan, or the end."""
   def cond(carry):
     step, st, _ = carry
@@ -274,7 +305,7 @@ def _run(st: _State, sx: _Static, curve, step, config: MissionConfig,
   def body(carry):
     step, st, curve = carry
     st = jax.vmap(lambda s, x: _step_one(s, x, step, config, substeps,
-                                           kernels))(st, sx)
+                                           kernels, window))(st, sx)
     curve = lax.dynamic_update_slice(curve, st.coverage[:, None], (0, step))
     return step + 1, st, curve
 
@@ -282,13 +313,14 @@ def _run(st: _State, sx: _Static, curve, step, config: MissionConfig,
   return st, curve, step
 
 
-@functools.partial(jax.jit, static_argnames="config")
-def _initial_sense(st: _State, sx: _Static, config: MissionConfig):
+@functools.partial(jax.jit, static_argnames=("config", "window"))
+def _initial_sense(st: _State, sx: _Static, config: MissionConfig, window: int):
   """Readings at the start positions (time 0)."""
   def one(st, sx):
     sensing = sx.agent_mask & (sx.fail_time > 0)
     b, swept, detected = _sense(st.belief, st.swept, sx, st.pos, sensing,
-                                jax.random.fold_in(sx.sense_key, 0), config)
+                                jax.random.fold_in(sx.sense_key, 0), config,
+                                window)
     share, all_covered = _covered_share(b, sx, config.planner.entropy_threshold)
     done_cover = all_covered if config.mode == "coverage" else detected
     all_failed = ~jnp.any(sx.agent_mask & (sx.fail_time > 0))
@@ -541,7 +573,11 @@ def simulate_batch(batch: Scenario, key: chex.Array,
   STATS.clear()
   STATS.update(planner_calls=0, scenarios_planned=0, scenarios_planned_padded=0,
                segments=0, plan_s=0.0, paths_s=0.0, loop_s=0.0)
-  st = _initial_sense(st, sx, config)
+  # Sensing looks at an S x S window around each agent (S static, for the
+  # batch's largest FoV in cells), not at the whole map.
+  fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
+  window = fov_window_side(float(np.max(np.where(mask_np, fov_cells, 0.0))), 1.0)
+  st = _initial_sense(st, sx, config, window)
   replans = np.zeros(b, np.int32)
   rows = np.flatnonzero(~np.asarray(st.done))
   if len(rows):
@@ -557,7 +593,7 @@ def simulate_batch(batch: Scenario, key: chex.Array,
   while True:
     t0 = time.perf_counter()
     st, curve, step = _run(st, sx, curve, step, config, substeps, num_steps,
-                           check_every, kernels)
+                           check_every, kernels, window)
     s = int(step)
     STATS["segments"] += 1
     STATS["loop_s"] += time.perf_counter() - t0

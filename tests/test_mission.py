@@ -74,6 +74,10 @@ def test_bayes_update_counts_matches_sequential_updates(pd, pf):
                                    jnp.asarray(d), pd, pf)
   np.testing.assert_allclose(np.asarray(got), _bayes_reference(m, n, d, pd, pf),
                              atol=2e-5)
+  tabled = belief.bayes_update_counts(jnp.asarray(m, jnp.float32), jnp.asarray(n),
+                                      jnp.asarray(d), pd, pf, max_readings=3)
+  np.testing.assert_allclose(np.asarray(tabled), _bayes_reference(m, n, d, pd, pf),
+                             atol=2e-5)
 
 
 def test_detections_follow_the_binomial_law():
@@ -89,15 +93,35 @@ def test_detections_follow_the_binomial_law():
     np.testing.assert_allclose(freq, pmf, atol=0.01)
 
 
-def test_fov_seen_matches_fov_mask():
-  free = jnp.asarray(np.random.default_rng(1).random((9, 11)) > 0.2)
-  xy = jnp.asarray([[2.0, 3.5], [7.3, 1.0]], jnp.float32)
-  fov = jnp.asarray([3.0, 5.0], jnp.float32)
-  seen = mission.fov_seen((9, 11), xy, fov, jnp.asarray([True, False]), free,
-                          jnp.float32(1.0))
-  want = belief.fov_mask((9, 11), xy[0], fov[0], 1.0) & free
-  np.testing.assert_array_equal(np.asarray(seen[0]), np.asarray(want))
-  assert not np.asarray(seen[1]).any()
+def _windows_to_masks(rows, cols, valid, shape):
+  out = np.zeros((rows.shape[0],) + shape, bool)
+  for k, r, c in zip(*np.nonzero(np.asarray(valid))):
+    out[k, rows[k, r, c], cols[k, r, c]] = True
+  return out
+
+
+@pytest.mark.parametrize("cell_size", [1.0, 0.7])
+def test_fov_windows_match_fov_mask(cell_size):
+  rng = np.random.default_rng(1)
+  shape = (9, 11)
+  free = jnp.asarray(rng.random(shape) > 0.2)
+  fov = jnp.asarray(rng.choice([1.0, 2.0, 3.0, 5.0, 4.2], 40) * cell_size, jnp.float32)
+  # Random positions, positions on cell edges and centres, and off the map.
+  xy = rng.uniform(-1.0, 12.0, (40, 2)) * cell_size
+  xy[:10] = np.round(xy[:10] / cell_size) * cell_size
+  xy[10:20] = (np.floor(xy[10:20] / cell_size) + 0.5) * cell_size
+  xy = jnp.asarray(xy, jnp.float32)
+  sensing = jnp.asarray(rng.random(40) > 0.1)
+  window = mission.fov_window_side(float(fov.max()), cell_size)
+  rows, cols, valid = mission.fov_windows(xy, fov, sensing, free,
+                                          jnp.float32(cell_size), window)
+  assert rows.shape == (40, window, window)
+  got = _windows_to_masks(np.asarray(rows), np.asarray(cols), valid, shape)
+  for k in range(40):
+    want = (np.asarray(belief.fov_mask(shape, xy[k], fov[k], cell_size)) &
+            np.asarray(free) & bool(sensing[k]))
+    np.testing.assert_array_equal(got[k], want, err_msg=f"agent {k}")
+  assert np.all(np.asarray(rows)[~np.asarray(valid)] == shape[0])
 
 
 def test_gmm_prior_matches_numpy_density():
