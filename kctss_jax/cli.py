@@ -9,10 +9,14 @@ Subcommands:
 
   kctss plan --scenario FILE --out DIR       # a TOML scenario file
   kctss plan --map FILE --team FILE --out DIR  # a .map / ROS .yaml + a team
+  kctss sweep --agents 3 6 --sizes 32 64 --seeds 20 --out results/sweep.csv
+  kctss sweep --config sweep.toml            # the same from a TOML/YAML file
+  kctss reproduce waf --out results [--quick]  # one of the paper's studies
 """
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -70,7 +74,93 @@ def build_parser() -> argparse.ArgumentParser:
   plan.add_argument("--seed", type=int, default=None,
                     help="PRNG seed (default: the file's mission.seed)")
   plan.add_argument("--no-png", action="store_true", help="skip the figure")
+  _add_sweep_parser(sub)
+  rep = sub.add_parser(
+      "reproduce", help="run one of the paper's studies",
+      description="Run one of the paper's studies (table1, table2, waf, "
+      "scaling, resilience, maps; or all) and write its table (Markdown and "
+      "CSV) and figure (PNG) under OUT/NAME/.")
+  rep.add_argument("name", metavar="NAME", help="the study, or `all`")
+  rep.add_argument("--out", metavar="DIR", default="results",
+                   help="parent folder of the study's folder (default results)")
+  rep.add_argument("--quick", action="store_true",
+                   help="tiny sizes (a check that the study runs), not the study")
   return parser
+
+
+# Sweep flags: dest -> (flags, argparse keywords). Every default is None, so
+# that a flag left out takes the config file's value (or the spec default).
+_SWEEP_FLAGS = {
+    "maps": (("--maps",), dict(nargs="+", metavar="FILE",
+                               help="map files (MovingAI .map, ROS .yaml) or "
+                               "random-HxW")),
+    "sizes": (("--sizes",), dict(nargs="+", type=_positive(int), metavar="N",
+                                 help="random N x N maps (default 32)")),
+    "agents": (("--agents",), dict(nargs="+", type=_positive(int), metavar="K",
+                                   help="team sizes (default 3)")),
+    "teams": (("--teams",), dict(nargs="+", metavar="MAKEUP",
+                                 help="homogeneous, speed, fov, both (default "
+                                 "both)")),
+    "competency": (("--competency",), dict(
+        nargs="+", metavar="with|without",
+        help="plan with and/or without coverage competency (default with)")),
+    "failure_rates": (("--failure-rates",), dict(
+        nargs="+", type=float, metavar="P",
+        help="chance each agent fails during the mission (needs --mission)")),
+    "seeds": (("--seeds",), dict(type=_positive(int), metavar="N",
+                                 help="Monte Carlo scenarios per setting "
+                                 "(default 8)")),
+    "first_seed": (("--first-seed",), dict(type=int, metavar="S",
+                                           help="first seed (default 0)")),
+    "batch": (("--batch",), dict(type=_positive(int), metavar="B",
+                                 help="scenarios per batched call (default 8)")),
+    "mission": (("--mission",), dict(
+        choices=("coverage", "search"),
+        help="simulate missions (mission metrics) instead of planning only")),
+    "obstacles": (("--obstacles",), dict(type=int, metavar="N",
+                                         help="rectangles per random map "
+                                         "(default 4)")),
+    "speed_range": (("--speed-range",), dict(nargs=2, type=float,
+                                             metavar=("LOW", "HIGH"),
+                                             help="m/s (default 0.5 2)")),
+    "fov_cells_range": (("--fov-cells-range",), dict(
+        nargs=2, type=int, metavar=("LOW", "HIGH"),
+        help="FoV side in cells (default 3 7)")),
+    "dt_s": (("--dt-s",), dict(type=float, metavar="S", help="mission time step (0.5)")),
+    "max_time_s": (("--max-time-s",), dict(type=float, metavar="S",
+                                           help="mission time limit (3600)")),
+    "tsp_steps": (("--tsp-steps",), dict(type=int, metavar="N", help="TSP search steps "
+                                         "(default: per cluster size)")),
+    "tsp_population": (("--tsp-population",), dict(type=int, metavar="N",
+                                                   help="with --tsp-steps (6)")),
+    "tsp_children": (("--tsp-children",), dict(type=int, metavar="N",
+                                               help="with --tsp-steps (4)")),
+    "max_waypoints": (("--max-waypoints",), dict(
+        type=int, metavar="N", help="fixed waypoint capacity (default: per batch)")),
+}
+
+
+def _add_sweep_parser(sub):
+  sweep = sub.add_parser(
+      "sweep", help="a resumable grid of settings x Monte Carlo scenarios",
+      description="Run a grid of settings (maps, team sizes, team make-ups, "
+      "with/without coverage competency, failure rates) times N Monte Carlo "
+      "scenarios, in batches of one batched call each. Every finished batch "
+      "is appended to the results file (.csv or .jsonl, one row per "
+      "scenario); the same command again resumes where it stopped. Flags "
+      "override the config file; --sizes/--maps together replace the "
+      "file's map axis.")
+  sweep.add_argument("--config", metavar="FILE",
+                     help="TOML or flat YAML file of sweep settings")
+  sweep.add_argument("--out", metavar="PATH", dest="sweep_out",
+                     help="results file, .csv or .jsonl (default "
+                     "results/sweep.csv)")
+  for dest, (flags, kwargs) in _SWEEP_FLAGS.items():
+    sweep.add_argument(*flags, dest="sweep_" + dest, default=None, **kwargs)
+  sweep.add_argument("--list", action="store_true",
+                     help="print the work items and how many are done; run nothing")
+  sweep.add_argument("--no-progress", action="store_true",
+                     help="no progress bar on stderr")
 
 
 def summary_rows(batch, plan_) -> list[dict]:
@@ -141,11 +231,108 @@ def run_plan(args, parser) -> int:
   return 0
 
 
+def sweep_options(args) -> tuple[dict, str]:
+  """The sweep's settings (config file, then flags) and the results path."""
+  from kctss_jax import sweep as sweep_lib  # pylint: disable=g-import-not-at-top
+  options = sweep_lib.read_config(args.config) if args.config else {}
+  flags = {dest: getattr(args, "sweep_" + dest) for dest in _SWEEP_FLAGS}
+  if flags["maps"] is not None or flags["sizes"] is not None:
+    options.pop("maps", None)
+    options.pop("sizes", None)
+  options.update({k: v for k, v in flags.items() if v is not None})
+  out = args.sweep_out or options.pop("out", None) or "results/sweep.csv"
+  options.pop("out", None)
+  return options, out
+
+
+def format_summary(entries: list[dict]) -> str:
+  """Per-setting means and stds (from `sweep.summarize`) as a text table."""
+  if not entries:
+    return "(no rows)"
+  names = [k for k in entries[0] if k.endswith("_mean")]
+  head = ["map", "agents", "team", "competency", "failure_rate", "n"]
+  cells = [[str(e[h]) for h in head] + [
+      f"{e[m]:.3f} +- {e[m[:-5] + '_std']:.3f}" for m in names] for e in entries]
+  titles = head + [m[:-5] for m in names]
+  widths = [max(len(t), *(len(c[i]) for c in cells)) for i, t in enumerate(titles)]
+  lines = ["  ".join(t.rjust(w) for t, w in zip(titles, widths))]
+  lines.append("-" * len(lines[0]))
+  lines += ["  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells]
+  return "\n".join(lines)
+
+
+def run_sweep(args) -> int:
+  """`kctss sweep`: run or resume a sweep into its results file."""
+  from kctss_jax import sweep as sweep_lib  # pylint: disable=g-import-not-at-top
+  try:
+    options, out = sweep_options(args)
+    spec = sweep_lib.spec_from_options(options)
+    items = sweep_lib.work_items(spec)
+    if args.list:
+      rows, _ = sweep_lib.read_results(out, spec.columns)
+      done = {sweep_lib.row_key(r) for r in rows}
+      for it in items:
+        mark = "done" if sweep_lib.item_key(it) in done else "todo"
+        print(f"{mark}  " + "  ".join(f"{k}={v}" for k, v in zip(
+            sweep_lib.KEY_COLUMNS, sweep_lib.item_key(it))))
+      print(f"{len(items)} work items, {sum(sweep_lib.item_key(it) in done for it in items)} "
+            f"done in {out}")
+      return 0
+    print(f"kctss sweep: {len(items)} scenarios ({len(items) // spec.seeds} "
+          f"settings x {spec.seeds} seeds), mode {spec.mode}, batches of "
+          f"{spec.batch} -> {out}", file=sys.stderr, flush=True)
+    stats = sweep_lib.run_sweep(spec, out,
+                                progress=None if args.no_progress else sys.stderr)
+    rows, _ = sweep_lib.read_results(out, spec.columns)
+  except ValueError as e:
+    print(f"kctss sweep: error: {e}", file=sys.stderr)
+    return 2
+  wanted = {sweep_lib.item_key(it) for it in items}
+  print(format_summary(sweep_lib.summarize(
+      [r for r in rows if sweep_lib.row_key(r) in wanted], spec)))
+  print(f"\n{stats['ran']} scenarios run in {stats['batches']} batches "
+        f"({stats['seconds']:.1f} s), {stats['skipped']} already in {out}")
+  return 0
+
+
+def run_reproduce(args) -> int:
+  """`kctss reproduce NAME`: one study's table and figure under OUT/NAME/."""
+  try:
+    studies = importlib.import_module("kctss_jax.studies")
+  except ImportError as e:
+    print(f"kctss reproduce: error: the studies package is missing ({e})",
+          file=sys.stderr)
+    return 2
+  names = list(studies.NAMES) if args.name == "all" else [args.name]
+  for name in names:
+    if name not in studies.NAMES:
+      print(f"kctss reproduce: error: NAME: unknown study {name!r}; expected "
+            f"one of {', '.join(studies.NAMES)} or all", file=sys.stderr)
+      return 2
+  for name in names:
+    print(f"kctss reproduce: {name}{' (quick)' if args.quick else ''} -> "
+          f"{os.path.join(args.out, name)}", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    try:
+      summary = studies.run(name, args.out, quick=args.quick)
+    except (ValueError, FileNotFoundError) as e:
+      print(f"kctss reproduce: error: {name}: {e}", file=sys.stderr)
+      return 2
+    print(json.dumps({name: summary}, indent=1, default=str))
+    print(f"{name}: done in {time.perf_counter() - t0:.1f} s; outputs in "
+          f"{os.path.join(args.out, name)}")
+  return 0
+
+
 def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
   if args.command == "plan":
     return run_plan(args, parser)
+  if args.command == "sweep":
+    return run_sweep(args)
+  if args.command == "reproduce":
+    return run_reproduce(args)
   rng = np.random.default_rng(args.seed)
   print(f"kctss: planning {args.batch} scenarios of {args.size}x{args.size} "
         f"cells, {args.agents} agents each ...", file=sys.stderr, flush=True)

@@ -77,3 +77,62 @@ def test_plan_subcommand_errors(tmp_path, capsys):
     cli.main(["plan", "--scenario", str(bad), "--map", "m.map", "--team", "t.toml",
               "--out", str(out)])
   assert "not both" in capsys.readouterr().err
+
+
+def _fake_studies(monkeypatch, calls, fail=None):
+  """Puts a stand-in `kctss_jax.studies` (NAMES, run) in place."""
+  import os
+  import sys
+  import types
+  fake = types.ModuleType("kctss_jax.studies")
+  fake.NAMES = ("table1", "waf")
+
+  def run(name, out_dir, *, quick=False):
+    calls.append((name, out_dir, quick))
+    if name == fail:
+      raise FileNotFoundError(f"{name} needs ../shared/data/missing.json")
+    folder = os.path.join(out_dir, name)
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, f"{name}.md"), "w") as f:
+      f.write("| a |\n")
+    return {"files": [f"{name}.md"], "rows": len(calls)}
+
+  fake.run = run
+  monkeypatch.setitem(sys.modules, "kctss_jax.studies", fake)
+
+
+def test_reproduce_runs_a_study_and_names_its_outputs(tmp_path, capsys, monkeypatch):
+  calls = []
+  _fake_studies(monkeypatch, calls)
+  assert cli.main(["reproduce", "waf", "--out", str(tmp_path), "--quick"]) == 0
+  assert calls == [("waf", str(tmp_path), True)]
+  out = capsys.readouterr().out
+  assert json.loads(out[:out.rindex("}") + 1]) == {"waf": {"files": ["waf.md"], "rows": 1}}
+  assert str(tmp_path / "waf") in out and (tmp_path / "waf" / "waf.md").exists()
+  calls.clear()
+  assert cli.main(["reproduce", "all", "--out", str(tmp_path)]) == 0
+  assert calls == [("table1", str(tmp_path), False), ("waf", str(tmp_path), False)]
+
+
+def test_reproduce_errors(tmp_path, capsys, monkeypatch):
+  calls = []
+  _fake_studies(monkeypatch, calls, fail="table1")
+  assert cli.main(["reproduce", "table3", "--out", str(tmp_path)]) == 2
+  err = capsys.readouterr().err
+  assert "unknown study 'table3'" in err and "table1, waf" in err and not calls
+  assert cli.main(["reproduce", "table1", "--out", str(tmp_path)]) == 2
+  assert "table1: table1 needs ../shared/data/missing.json" in capsys.readouterr().err
+
+
+def test_sweep_subcommand_reports_bad_settings(tmp_path, capsys):
+  assert cli.main(["sweep", "--teams", "mixed", "--out", str(tmp_path / "r.csv")]) == 2
+  assert "kctss sweep: error: teams: must be among" in capsys.readouterr().err
+  assert cli.main(["sweep", "--failure-rates", "0.1", "--out", str(tmp_path / "r.csv")]) == 2
+  assert "needs a mission" in capsys.readouterr().err
+  assert not (tmp_path / "r.csv").exists()
+  assert cli.main(["sweep", "--list", "--sizes", "16", "20", "--agents", "2", "--seeds",
+                   "3", "--out", str(tmp_path / "r.jsonl")]) == 0
+  out = capsys.readouterr().out.splitlines()
+  assert len(out) == 7 and out[-1].startswith("6 work items, 0 done")
+  assert out[0].startswith("todo  map=random-16x16  agents=2") and "seed=0" in out[0]
+  assert "map=random-20x20" in out[3] and out[5].endswith("seed=2")
