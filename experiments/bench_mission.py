@@ -54,6 +54,8 @@ def main():
   parser.add_argument("--tsp-steps", type=int, default=16)
   parser.add_argument("--replan-share", type=float, default=0.5)
   parser.add_argument("--check-s", type=float, default=5.0)
+  parser.add_argument("--replan-batch", choices=("pow2", "full"), default="pow2",
+                      help="sub-batch padding of re-plans (MissionConfig.replan_batch)")
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--out", default="results/bench_mission.json")
   args = parser.parse_args()
@@ -67,6 +69,7 @@ def main():
   failures[np.arange(args.batch), who] = when
   config = MissionConfig(
       replan_share=args.replan_share, replan_check_s=args.check_s,
+      replan_batch=args.replan_batch,
       planner=PlannerConfig(tsp=TSPConfig(steps=args.tsp_steps, population=4,
                                           children=2, chunk=16)))
   key = jax.random.key(args.seed)
@@ -94,7 +97,8 @@ def main():
   out = dict(
       batch=args.batch, agents=args.agents, size=args.size,
       config=dict(tsp_steps=args.tsp_steps, replan_share=args.replan_share,
-                  replan_check_s=args.check_s, dt_s=config.dt_s,
+                  replan_check_s=args.check_s, replan_batch=args.replan_batch,
+                  dt_s=config.dt_s,
                   p_detect=config.p_detect, p_false_alarm=config.p_false_alarm,
                   failure_timeout_s=config.failure_timeout_s),
       first_call_s=first, compile_s=first - run_s, run_s=run_s, runs_s=runs,

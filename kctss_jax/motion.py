@@ -164,26 +164,6 @@ def _detour_sources(free, cell_size, start_xy, waypoints_xy, route, need,
   return order, valid, src, dst
 
 
-def _descent_steps(free, cell_size, start_xy, waypoints_xy, route, need,
-                   num_detours):
-  _, valid, src, dst = _detour_sources(free, cell_size, start_xy, waypoints_xy,
-                                       route, need, num_detours)
-  fields = geodesic.distance_fields(free, dst, valid, cell_size)
-  d = fields[jnp.arange(num_detours), src[:, 0], src[:, 1]]
-  # Each grid step shortens the remaining distance by at least one cell.
-  steps = jnp.where(valid & jnp.isfinite(d), jnp.ceil(d / cell_size - 1e-3), 0)
-  return jnp.max(steps).astype(jnp.int32)
-
-
-@functools.partial(jax.jit, static_argnames="num_detours")
-def max_detour_steps(free, cell_size, start_xy, waypoints_xy, routes, need,
-                     num_detours):
-  """() int32 longest detour in grid steps over the batch (a static bound)."""
-  return jnp.max(lax.map(
-      lambda a: _descent_steps(*a, num_detours),
-      (free, cell_size, start_xy, waypoints_xy, routes, need)))
-
-
 def _descend(free, field, src, dst, num_steps, cell_size):
   """Cells of a shortest grid path from src down `field` to its source dst.
 
@@ -225,6 +205,9 @@ def _assemble_one(free, cell_size, start_xy, waypoints_xy, route, need,
   cells, moves = jax.vmap(
       lambda f, s, d: _descend(free, f, s, d, num_steps, cell_size))(fields, src, dst)
   moves = jnp.where(valid, moves, 0)
+  # A detour that used every step without reaching its end needs more steps.
+  truncated = jnp.any(valid & (moves >= num_steps) &
+                      jnp.any(cells[:, -1] != dst, axis=-1))
   k, r = need.shape
   # Detour slot of every hop (-1 = straight).
   slot = jnp.full((k * r,), -1, jnp.int32).at[jnp.where(valid, order, k * r)].set(
@@ -249,7 +232,7 @@ def _assemble_one(free, cell_size, start_xy, waypoints_xy, route, need,
     return jnp.where((hop < r)[:, None], out, 0.0)
 
   path = jax.vmap(agent_path)(ends, count, slot, inner, pts)
-  return path, total.astype(jnp.int32)
+  return path, total.astype(jnp.int32), truncated
 
 
 @functools.partial(jax.jit, static_argnames=("num_detours", "num_steps",
@@ -270,8 +253,10 @@ def assemble_paths(free, cell_size, start_xy, waypoints_xy, routes, need,
     path_capacity: static L, the path points kept per agent.
 
   Returns:
-    paths (B, K, L, 2) float32 and lengths (B, K) int32; a length above L
-    means the capacity was too small (the caller grows it and calls again).
+    paths (B, K, L, 2) float32, lengths (B, K) int32 and truncated (B,)
+    bool; a length above L means the capacity was too small, a truncated
+    scenario had a detour longer than `num_steps` (the caller grows the
+    static size and calls again).
   """
   return lax.map(lambda a: _assemble_one(*a, num_detours, num_steps, path_capacity),
                  (free, cell_size, start_xy, waypoints_xy, routes, need))
@@ -279,6 +264,10 @@ def assemble_paths(free, cell_size, start_xy, waypoints_xy, routes, need,
 
 def _pow2(n: int) -> int:
   return 1 << max(0, math.ceil(math.log2(max(n, 1))))
+
+
+# Grid shape (H, W) -> detour step bound that sufficed last (see build_paths).
+_DETOUR_STEPS: dict[tuple[int, int], int] = {}
 
 
 def build_paths(free, cell_size, start_xy, waypoints_xy, routes, *,
@@ -308,12 +297,19 @@ def build_paths(free, cell_size, start_xy, waypoints_xy, routes, *,
   need = detour_hops(*args, max_los_cells)
   # Coarse power-of-two buckets (with floors) keep the compiled sizes few.
   num_detours = _pow2(max(8, int(jnp.max(jnp.sum(need, axis=(1, 2))))))
-  num_steps = 32
-  if bool(jnp.any(need)):
-    num_steps = _pow2(max(32, int(max_detour_steps(*args, need, num_detours)) + 1))
+  # The detour length bound starts from the last one that sufficed on this
+  # grid shape and doubles when a detour runs out of steps (the paths do not
+  # depend on it once it suffices).
+  shape = tuple(np.shape(free)[1:])
+  num_steps = _DETOUR_STEPS.get(shape, 32)
   capacity = _pow2(max(min_capacity, 2 * r_cap))
   while True:
-    paths, lengths = assemble_paths(*args, need, num_detours, num_steps, capacity)
+    paths, lengths, truncated = assemble_paths(*args, need, num_detours,
+                                               num_steps, capacity)
+    if bool(jnp.any(truncated)):
+      num_steps *= 2
+      _DETOUR_STEPS[shape] = num_steps
+      continue
     longest = int(jnp.max(lengths))
     if longest <= capacity:
       return paths, lengths

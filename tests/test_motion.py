@@ -122,3 +122,31 @@ def test_paths_go_around_walls_and_keep_the_route_order():
   # Detours are shortest grid paths: no longer than going around by hand.
   length = np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))
   assert length < 60
+
+
+def test_long_detours_grow_the_step_bound_and_give_the_same_paths():
+  free = np.ones((20, 20), bool)
+  for i, c in enumerate((4, 8, 12, 16)):   # serpentine: gaps alternate ends
+    free[:, c] = False
+    free[0 if i % 2 else 19, c] = True
+  cs = 1.0
+  centre = lambda r, c: [(c + 0.5) * cs, (r + 0.5) * cs]
+  waypoints = np.array([centre(10, 1), centre(10, 18)], np.float32)
+  routes = np.array([[[0, 1]]], np.int32)
+  start = np.array([[[1.5, 1.5]]], np.float32)
+  args = (jnp.asarray(free[None]), jnp.asarray([cs], jnp.float32), jnp.asarray(start),
+          jnp.asarray(waypoints[None]), routes)
+  motion._DETOUR_STEPS.pop((20, 20), None)   # pylint: disable=protected-access
+  paths, lengths = motion.build_paths(*args, max_los_cells=24)
+  grown = motion._DETOUR_STEPS[(20, 20)]      # pylint: disable=protected-access
+  assert grown > 32  # the detour is about 90 grid moves long
+  motion._DETOUR_STEPS[(20, 20)] = 4 * grown  # pylint: disable=protected-access
+  paths_big, lengths_big = motion.build_paths(*args, max_los_cells=24)
+  np.testing.assert_array_equal(np.asarray(lengths), np.asarray(lengths_big))
+  n = int(lengths[0, 0])
+  assert n > 60
+  np.testing.assert_array_equal(np.asarray(paths)[0, 0, :n], np.asarray(paths_big)[0, 0, :n])
+  pts = np.concatenate([start[0], np.asarray(paths)[0, 0, :n]])
+  for p, q in zip(pts[:-1], pts[1:]):
+    assert _on_free_cells(free, p, q, cs), (p, q)
+  np.testing.assert_allclose(pts[-1], waypoints[-1])
