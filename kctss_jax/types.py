@@ -140,6 +140,14 @@ class PlannerConfig:
       counts) or "cycle" (the paper's closed tour) for the TSP per agent.
     tsp: settings of the TSP solver for every cluster size; None sizes them
       per cluster bucket with `kctss_jax.tsp.config_for`.
+    per_agent_tiling: after the clustering, every agent re-tiles its region
+      with its own FoV and its TSP runs over those waypoints
+      (`kctss_jax.tiling`); False keeps the paper's unit tiles.
+    tuned_competency: clustering weights fitted per scenario to a completion
+      time surrogate (`kctss_jax.competency`) instead of the paper's
+      competency; an `eta` given to `plan_batch` still takes precedence.
+    tune_steps: optimiser steps of the fit.
+    tune_learning_rate: peak Adam step size of the fit, on log-weights.
   """
   entropy_threshold: float = 0.1
   cluster_iters: int = 50
@@ -154,6 +162,10 @@ class PlannerConfig:
   max_waypoints: int | None = None
   tsp_objective: Literal["path", "cycle"] = "path"
   tsp: TSPConfig | None = None
+  per_agent_tiling: bool = False
+  tuned_competency: bool = False
+  tune_steps: int = 120
+  tune_learning_rate: float = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
