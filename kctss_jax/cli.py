@@ -11,6 +11,7 @@ Subcommands:
   kctss plan --map FILE --team FILE --out DIR  # a .map / ROS .yaml + a team
   kctss sweep --agents 3 6 --sizes 32 64 --seeds 20 --out results/sweep.csv
   kctss sweep --config sweep.toml            # the same from a TOML/YAML file
+  kctss sweep ... --coordinator HOST:PORT --num-processes N --process-id I
   kctss reproduce waf --out results [--quick]  # one of the paper's studies
 """
 from __future__ import annotations
@@ -161,6 +162,25 @@ def _add_sweep_parser(sub):
                      help="print the work items and how many are done; run nothing")
   sweep.add_argument("--no-progress", action="store_true",
                      help="no progress bar on stderr")
+  dist = sweep.add_argument_group(
+      "devices and processes",
+      "Each batch is sharded over this process's local devices. For a "
+      "multi-process job (one process per host, or several per host), give "
+      "every process the same sweep flags plus the coordinator, the number "
+      "of processes and its own id -- or set KCTSS_COORDINATOR, "
+      "KCTSS_NUM_PROCESSES, KCTSS_PROCESS_ID; under SLURM (srun, one task "
+      "per process) JAX reads them by itself. The results file must be on a "
+      "filesystem every process sees; each process writes its own part "
+      "file and process 0 merges them.")
+  dist.add_argument("--devices", type=_positive(int), metavar="N",
+                    help="shard each batch over the first N local devices "
+                    "(default: all)")
+  dist.add_argument("--coordinator", metavar="HOST:PORT",
+                    help="address of process 0's coordinator")
+  dist.add_argument("--num-processes", type=_positive(int), metavar="N",
+                    help="processes in the job")
+  dist.add_argument("--process-id", type=int, metavar="I",
+                    help="this process, 0 to N-1")
 
 
 def summary_rows(batch, plan_) -> list[dict]:
@@ -263,11 +283,15 @@ def format_summary(entries: list[dict]) -> str:
 
 def run_sweep(args) -> int:
   """`kctss sweep`: run or resume a sweep into its results file."""
+  from kctss_jax import distributed  # pylint: disable=g-import-not-at-top
   from kctss_jax import sweep as sweep_lib  # pylint: disable=g-import-not-at-top
   try:
     options, out = sweep_options(args)
     spec = sweep_lib.spec_from_options(options)
     items = sweep_lib.work_items(spec)
+    pid, count = (0, 1) if args.list else distributed.initialize(
+        args.coordinator, args.num_processes, args.process_id)
+    devices = distributed.resolve_devices(args.devices)
     if args.list:
       rows, _ = sweep_lib.read_results(out, spec.columns)
       done = {sweep_lib.row_key(r) for r in rows}
@@ -278,11 +302,19 @@ def run_sweep(args) -> int:
       print(f"{len(items)} work items, {sum(sweep_lib.item_key(it) in done for it in items)} "
             f"done in {out}")
       return 0
+    where = f", process {pid} of {count}" if count > 1 else ""
     print(f"kctss sweep: {len(items)} scenarios ({len(items) // spec.seeds} "
           f"settings x {spec.seeds} seeds), mode {spec.mode}, batches of "
-          f"{spec.batch} -> {out}", file=sys.stderr, flush=True)
-    stats = sweep_lib.run_sweep(spec, out,
-                                progress=None if args.no_progress else sys.stderr)
+          f"{spec.batch} over {len(devices)} device(s){where} -> {out}",
+          file=sys.stderr, flush=True)
+    stats = distributed.run_sweep(
+        spec, out, progress=None if args.no_progress else sys.stderr,
+        devices=args.devices)
+    if pid != 0:
+      print(f"process {pid}: {stats['ran']} scenarios run in "
+            f"{stats['batches']} batches ({stats['seconds']:.1f} s); process 0 "
+            f"merged them into {out}")
+      return 0
     rows, _ = sweep_lib.read_results(out, spec.columns)
   except ValueError as e:
     print(f"kctss sweep: error: {e}", file=sys.stderr)
@@ -290,7 +322,8 @@ def run_sweep(args) -> int:
   wanted = {sweep_lib.item_key(it) for it in items}
   print(format_summary(sweep_lib.summarize(
       [r for r in rows if sweep_lib.row_key(r) in wanted], spec)))
-  print(f"\n{stats['ran']} scenarios run in {stats['batches']} batches "
+  by = f" by process 0 of {stats['process_count']}" if stats["process_count"] > 1 else ""
+  print(f"\n{stats['ran']} scenarios run{by} in {stats['batches']} batches "
         f"({stats['seconds']:.1f} s), {stats['skipped']} already in {out}")
   return 0
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from kctss_jax import belief as belief_lib
 from kctss_jax import clustering
+from kctss_jax import distributed
 from kctss_jax import geodesic
 from kctss_jax import metrics
 from kctss_jax import motion
@@ -500,8 +501,13 @@ def _replan(st: _State, sx: _Static, rows: np.ndarray, now_s: float,
 
 def simulate_batch(batch: Scenario, key: chex.Array,
                    config: MissionConfig = MissionConfig(), failures=None, *,
-                   targets_xy=None, prior_updates=None) -> MissionResult:
+                   targets_xy=None, prior_updates=None, devices=None,
+                   chunk_size: int | None = None) -> MissionResult:
   """Simulates the missions of a batch of scenarios.
+
+  The batch axis is sharded over the local devices and optionally chunked,
+  as in `planner.plan_batch` (`kctss_jax.distributed`); each shard runs its
+  own missions and re-plans, and the results are the same as on one device.
 
   Args:
     batch: a batched `Scenario` (from `kctss_jax.stack`).
@@ -516,6 +522,9 @@ def simulate_batch(batch: Scenario, key: chex.Array,
       (inf = never) the prediction model changes to the new prior -- each
       cell's odds are multiplied by new over old prior odds -- and the team
       re-plans.
+    devices: None (every local device), a count, or a sequence of local
+      devices to shard the batch over (`STATS` then mixes the shards' counts).
+    chunk_size: simulate at most this many missions at a time; None all.
 
   Returns:
     A batched `MissionResult` (see its fields).
@@ -534,6 +543,20 @@ def simulate_batch(batch: Scenario, key: chex.Array,
     raise ValueError("batch: every scenario needs at least one agent")
   fail = _check_failures(failures, b, k, mask_np)
   keys = planner.batch_keys(key, b)
+  if distributed.splits(b, devices, chunk_size):
+    if targets_xy is not None:
+      _check_targets(targets_xy, batch, b)
+      targets_xy = np.asarray(targets_xy, np.float64)
+    if prior_updates is not None:
+      _check_prior_updates(prior_updates, batch, b)
+      prior_updates = tuple(np.asarray(v, np.float64) for v in prior_updates)
+    if failures is not None:
+      failures = np.asarray(failures, np.float64)
+    return distributed.map_batch(
+        lambda s, kk, f, t, p: simulate_batch(s, kk, config, f, targets_xy=t,
+                                              prior_updates=p),
+        (batch, keys, failures, targets_xy, prior_updates), devices=devices,
+        chunk_size=chunk_size)
   split = jax.vmap(lambda kk: jax.random.split(kk, 3))(keys)
   target_keys, sense_keys, plan_keys = split[:, 0], split[:, 1], split[:, 2]
   kernels = None

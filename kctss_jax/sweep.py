@@ -13,7 +13,9 @@ Runs go in batches of `spec.batch` items of one setting, each batch one
 `plan_batch` call (planning metrics) or, with `spec.mission`, one
 `simulate_batch` call (mission metrics). A batch short of items is padded with
 copies of its last scenario (their rows are dropped), so every batch of a
-setting has one shape and compiles once.
+setting has one shape and compiles once. Each batch is sharded over the
+local devices (`kctss_jax.distributed`); several processes of one JAX job
+split the items and merge their part files (`distributed.run_sweep`).
 
 Results file (`run_sweep`): CSV (`.csv`, a header line) or JSON Lines
 (`.jsonl`/`.ndjson`), one row per scenario: its settings, seed, the fixed
@@ -374,12 +376,15 @@ def _batches(items: Sequence[WorkItem], size: int) -> Iterator[list[WorkItem]]:
       yield group[i:i + size]
 
 
-def run_batch(items: Sequence[WorkItem], spec: SweepSpec) -> list[dict]:
+def run_batch(items: Sequence[WorkItem], spec: SweepSpec, *,
+              devices=None) -> list[dict]:
   """Runs items of one setting as one batched call; one row per item.
 
   Args:
     items: 1 to `spec.batch` work items sharing their settings.
     spec: the sweep.
+    devices: local devices the batch is sharded over (None: all; see
+      `kctss_jax.distributed.resolve_devices`).
 
   Returns:
     The rows (dicts in `spec.columns` order), in item order.
@@ -402,9 +407,11 @@ def run_batch(items: Sequence[WorkItem], spec: SweepSpec) -> list[dict]:
   keys = jnp.stack([jax.random.key(s) for s in seeds])
   rows = [_setting_row(settings, it.seed, s, spec) for it, (s, _) in zip(items, built)]
   free_cells = np.asarray(batch.free).sum(axis=(1, 2))
+  where = {} if devices is None else dict(devices=devices)
   if spec.mission is None:
     from kctss_jax import planner  # pylint: disable=g-import-not-at-top
-    out = planner.plan_batch(batch, keys, planner_config(spec, settings.competency))
+    out = planner.plan_batch(batch, keys, planner_config(spec, settings.competency),
+                             **where)
     length = np.asarray(out.route_length_m)[:, :settings.agents]
     metrics = dict(
         free_cells=free_cells, waypoints=np.asarray(out.waypoint_mask).sum(axis=1),
@@ -414,7 +421,7 @@ def run_batch(items: Sequence[WorkItem], spec: SweepSpec) -> list[dict]:
   else:
     from kctss_jax import mission  # pylint: disable=g-import-not-at-top
     out = mission.simulate_batch(batch, keys, mission_config(spec, settings.competency),
-                                 failures=failures)
+                                 failures=failures, **where)
     dist = np.asarray(out.distance_m)[:, :settings.agents]
     stop = np.asarray(out.completion_time_s)
     metrics = dict(
@@ -430,22 +437,25 @@ def run_batch(items: Sequence[WorkItem], spec: SweepSpec) -> list[dict]:
   return [{c: row[c] for c in spec.columns} for row in rows]
 
 
-def run_items(items: Sequence[WorkItem], spec: SweepSpec) -> Iterator[list[dict]]:
+def run_items(items: Sequence[WorkItem], spec: SweepSpec, *,
+              devices=None) -> Iterator[list[dict]]:
   """Runs the given work items, one batched call per batch.
 
   Consecutive items of one setting share batches of at most `spec.batch`;
   the rows do not depend on how the items are split (each is a pure
-  function of its settings and seed).
+  function of its settings and seed), nor on the devices a batch is sharded
+  over. Only one batch is in memory at a time.
 
   Args:
     items: any work items of `spec` (e.g. a share of `work_items(spec)`).
     spec: the sweep.
+    devices: local devices each batch is sharded over (None: all).
 
   Yields:
     The rows of each finished batch, in item order.
   """
   for chunk in _batches(items, spec.batch):
-    yield run_batch(chunk, spec)
+    yield run_batch(chunk, spec, devices=devices)
 
 
 # ---------------------------------------------------------------- results file
@@ -608,7 +618,8 @@ def prepare_results(path: str, spec: SweepSpec) -> set[tuple[str, ...]]:
 
 def run_sweep(spec: SweepSpec, path: str, *, progress=sys.stderr,
               items: Sequence[WorkItem] | None = None,
-              on_batch: Callable[[list[dict]], None] | None = None) -> dict:
+              on_batch: Callable[[list[dict]], None] | None = None,
+              devices=None) -> dict:
   """Runs (or resumes) a sweep into a results file.
 
   Args:
@@ -617,6 +628,8 @@ def run_sweep(spec: SweepSpec, path: str, *, progress=sys.stderr,
     progress: stream for the progress bar (None: none).
     items: the work items to run (default all of `work_items(spec)`).
     on_batch: called with each finished batch's rows after they are on disk.
+    devices: local devices each batch is sharded over (None: all). For
+      several processes see `kctss_jax.distributed.run_sweep`.
 
   Returns:
     Dict: total (items), skipped (already in the file), ran (this run),
@@ -634,7 +647,7 @@ def run_sweep(spec: SweepSpec, path: str, *, progress=sys.stderr,
                  stream=progress)
   bar.draw()
   t0, batches = time.perf_counter(), 0
-  for rows in run_items(todo, spec):
+  for rows in run_items(todo, spec, devices=devices):
     _append(path, encode_rows(rows, spec.columns, fmt))
     batches += 1
     bar.update(len(rows))
