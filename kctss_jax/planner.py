@@ -26,13 +26,17 @@ import os
 import chex
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 
 from kctss_jax import belief
 from kctss_jax import clustering
+from kctss_jax import distributed
+from kctss_jax import competency
 from kctss_jax import geodesic
 from kctss_jax import metrics
 from kctss_jax import selection
+from kctss_jax import tiling
 from kctss_jax import tsp
 from kctss_jax import waypoints
 from kctss_jax.scenario import is_batched, stack
@@ -121,13 +125,18 @@ class _Allocation:
   iterations: chex.Array     # () int32 clustering iterations
 
 
-def _allocate_one(scenario: Scenario, cov: _Coverage, eta_override,
-                  capacity: int, config: PlannerConfig) -> _Allocation:
-  rc, mask = waypoints.compact(cov.wp.is_waypoint, capacity)
+def _start_dist(scenario: Scenario, fields: chex.Array, rc: chex.Array) -> chex.Array:
+  """(K, Wp) geodesic distance from each start to each waypoint cell `rc`."""
   # Fields run from the start cell's centre; the agent may sit off-centre.
   start_cell_xy = (_start_cells(scenario)[:, ::-1].astype(jnp.float32) + 0.5) * scenario.cell_size
   to_centre = jnp.linalg.norm(scenario.agents_xy - start_cell_xy, axis=-1)
-  start_dist = cov.fields[:, rc[:, 0], rc[:, 1]] + to_centre[:, None]
+  return fields[:, rc[:, 0], rc[:, 1]] + to_centre[:, None]
+
+
+def _allocate_one(scenario: Scenario, cov: _Coverage, eta_override,
+                  capacity: int, config: PlannerConfig) -> _Allocation:
+  rc, mask = waypoints.compact(cov.wp.is_waypoint, capacity)
+  start_dist = _start_dist(scenario, cov.fields, rc)
   reach = jnp.isfinite(start_dist).T & mask[:, None]
   eta_paper = clustering.competency(scenario.speed_mps, scenario.fov_m,
                                     scenario.agent_mask)
@@ -169,6 +178,107 @@ def _stage_allocate(batch, cov, eta, capacity, config):
     return jax.vmap(lambda s, c: _allocate_one(s, c, None, capacity, config))(batch, cov)
   return jax.vmap(lambda s, c, e: _allocate_one(s, c, e, capacity, config))(
       batch, cov, eta)
+
+
+# ------------------------------------------- stage 2 options (default off)
+
+
+def _fit_problem(scenario: Scenario, cov: _Coverage, capacity: int,
+                 config: PlannerConfig) -> competency.Problem:
+  """The competency fit's inputs: the unit waypoints and their areas."""
+  rc, mask = waypoints.compact(cov.wp.is_waypoint, capacity)
+  cs = scenario.cell_size
+  pitch = (2 * cov.wp.radius + 1).astype(jnp.float32)
+  if config.per_agent_tiling:
+    width = (2 * tiling.radius_cells(scenario.fov_m, cs) + 1).astype(jnp.float32) * cs
+  else:
+    width = jnp.full(scenario.fov_m.shape, pitch * cs)
+  return competency.Problem(
+      rc=rc, mask=mask,
+      area_m2=waypoints.allocated_area(cov.wp.is_waypoint, cov.wp.covered,
+                                       cov.wp.radius, rc, mask, cs),
+      start_dist=_start_dist(scenario, cov.fields, rc),
+      start_rc=scenario.agents_xy[:, ::-1] / cs - 0.5,
+      speed_mps=scenario.speed_mps, width_m=width,
+      agent_mask=scenario.agent_mask, pitch_cells=pitch, cell_size=cs)
+
+
+@functools.partial(jax.jit, static_argnames=("capacity", "config"))
+def _stage_tune(batch, cov, capacity, config):
+  """(B, K) clustering weights fitted to the completion-time surrogate."""
+  _count_trace("tune")
+  fit_config = competency.FitConfig(steps=config.tune_steps,
+                                    learning_rate=config.tune_learning_rate,
+                                    cluster_iters=config.cluster_iters)
+
+  def one(scenario, c):
+    eta0 = clustering.competency(scenario.speed_mps, scenario.fov_m,
+                                 scenario.agent_mask)
+    return competency.fit(_fit_problem(scenario, c, capacity, config), eta0,
+                          fit_config).eta
+
+  return jax.vmap(one)(batch, cov)
+
+
+@jax.jit
+def _stage_retile(batch, cov, alloc):
+  """Each agent's region re-tiled with its own FoV (`kctss_jax.tiling`)."""
+  _count_trace("retile")
+
+  def one(scenario, c, a):
+    h, w = scenario.free.shape
+    wp_agent = jnp.full((h * w,), -1, jnp.int32).at[
+        a.rc[:, 0] * w + a.rc[:, 1]].max(jnp.where(a.mask, a.assignment, -1))
+    reach = jnp.isfinite(c.fields) & scenario.free[None]
+    owner = tiling.region_owner(c.wp.is_waypoint, wp_agent.reshape(h, w),
+                                c.wp.covered, reach, scenario.agent_mask,
+                                c.wp.radius)
+    return tiling.retile(owner, reach, scenario.fov_m, scenario.agent_mask,
+                         scenario.cell_size)
+
+  return jax.vmap(one)(batch, cov, alloc)
+
+
+@functools.partial(jax.jit, static_argnames="capacity")
+def _stage_retile_compact(batch, cov, alloc, tiles, capacity):
+  """The allocation over the per-agent waypoints, grouped by agent."""
+  _count_trace("retile_compact")
+
+  def one(scenario, c, a, t):
+    rc, agent, mask = tiling.compact(t.is_waypoint, capacity)
+    sizes = t.count.astype(jnp.int32)
+    xy = (rc[:, ::-1].astype(jnp.float32) + 0.5) * scenario.cell_size
+    area = jnp.sum(t.region, axis=(1, 2)).astype(jnp.float32) * scenario.cell_size ** 2
+    return a.replace(
+        rc=rc, xy=jnp.where(mask[:, None], xy, 0.0), mask=mask,
+        start_dist=_start_dist(scenario, c.fields, rc), assignment=agent,
+        sizes=sizes, order=jnp.arange(capacity, dtype=jnp.int32),
+        offset=(jnp.cumsum(sizes) - sizes).astype(jnp.int32), area_m2=area)
+
+  return jax.vmap(one)(batch, cov, alloc, tiles)
+
+
+def _without_options(config: PlannerConfig) -> PlannerConfig:
+  """`config` with the stage-2 options at their defaults."""
+  default = PlannerConfig()
+  return dataclasses.replace(
+      config, per_agent_tiling=False, tuned_competency=False,
+      tune_steps=default.tune_steps,
+      tune_learning_rate=default.tune_learning_rate)
+
+
+def _retiled_allocation(batch, cov, alloc, config):
+  """Re-tiles after the clustering; capacity chosen on the host."""
+  tiles = _stage_retile(batch, cov, alloc)
+  most = int(jnp.max(jnp.sum(tiles.count, axis=1)))
+  if config.max_waypoints is not None:
+    if most > config.max_waypoints:
+      raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
+                       f"than the {most} per-agent waypoints a scenario needs")
+    capacity = config.max_waypoints
+  else:
+    capacity = max(16, _pow2(most))
+  return _stage_retile_compact(batch, cov, alloc, tiles, capacity)
 
 
 # ---------------------------------------------------------------- stage 3
@@ -220,18 +330,27 @@ def _route_lengths(dist, tour, node_mask):
   return jnp.where(has, forward, 0.0), jnp.where(has, reverse, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("num_nodes", "config"))
-def _stage_travel(batch, alloc, pairs, keys, num_nodes, config):
-  """Travel matrices of the clusters `pairs` (C, 2) = (scenario, agent).
+@chex.dataclass
+class _ClusterInputs:
+  """What the travel matrices of a chunk of clusters read, gathered per cluster."""
+  idx: chex.Array         # (C, N - 1) int32 waypoint indices (0 where padding)
+  points: chex.Array      # (C, N, 2) float32 start then waypoints, metres
+  node_mask: chex.Array   # (C, N) bool
+  start_dist: chex.Array  # (C, N) float32 geodesic from the start
+  free: chex.Array        # (C, H, W) bool
+  cell_size: chex.Array   # (C,) float32
+  los_tables: chex.Array  # (C, 2, n + 1, n) int32
+  key: chex.Array         # (C,) PRNG keys, fold_in(scenario key, agent)
 
-  The part of the TSP stage that reads the batch (so it compiles per batch
-  size); `_stage_tsp` then solves on per-cluster arrays alone.
 
-  Returns:
-    idx (C, N - 1) waypoint indices, node_mask (C, N), dist (C, N, N),
-    keys (C,) one per cluster (`fold_in(scenario key, agent)`).
+@functools.partial(jax.jit, static_argnames="num_nodes")
+def _stage_gather(batch, alloc, pairs, keys, num_nodes):
+  """Per-cluster inputs of the clusters `pairs` (C, 2) = (scenario, agent).
+
+  The only part of the TSP stage that reads the batch (so the only one that
+  compiles per batch size; it is a gather). Padding pairs are (-1, -1).
   """
-  _count_trace("travel")
+  _count_trace("gather")
 
   def one_cluster(pair):
     b = jnp.maximum(pair[0], 0)
@@ -239,15 +358,33 @@ def _stage_travel(batch, alloc, pairs, keys, num_nodes, config):
     idx, points, node_mask, start_dist = _cluster_nodes(
         alloc, b, agent, batch.agents_xy[b, agent], num_nodes)
     node_mask = (node_mask & (pair[1] >= 0)).at[0].set(True)
-    # With the tables given, the map itself only lends its shape (XLA drops
-    # the unused gather).
-    dist = geodesic.travel_matrix(points, node_mask, start_dist, batch.free[b],
-                                  batch.cell_size[b], config.max_los_cells,
-                                  los_tables=alloc.los_tables[b])
-    key = jax.random.fold_in(keys[b], agent)
-    return idx, node_mask, dist, key
+    return _ClusterInputs(
+        idx=idx, points=points, node_mask=node_mask, start_dist=start_dist,
+        free=batch.free[b], cell_size=batch.cell_size[b],
+        los_tables=alloc.los_tables[b], key=jax.random.fold_in(keys[b], agent))
 
   return jax.vmap(one_cluster)(pairs)
+
+
+@functools.partial(jax.jit, static_argnames="max_los_cells")
+def _stage_travel(inputs: _ClusterInputs, max_los_cells: int):
+  """Travel matrices (C, N, N) of a chunk of clusters (any batch size)."""
+  _count_trace("travel")
+
+  def one(c):
+    # With the tables given, the map itself only lends its shape.
+    return geodesic.travel_matrix(c.points, c.node_mask, c.start_dist, c.free,
+                                  c.cell_size, max_los_cells,
+                                  los_tables=c.los_tables)
+
+  num_nodes = inputs.node_mask.shape[1]
+  if num_nodes < 64:
+    return jax.vmap(one)(inputs)
+  # Large matrices (all-pairs shortest paths cost N^3) go one cluster at a
+  # time, so padding clusters of a short chunk are skipped, not computed.
+  blank = jnp.zeros((num_nodes, num_nodes), jnp.float32)
+  return lax.map(lambda c: lax.cond(jnp.sum(c.node_mask) > 1, one,
+                                    lambda _: blank, c), inputs)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -277,15 +414,15 @@ def _tsp_config(num_nodes: int, config: PlannerConfig) -> tsp.TSPConfig:
 
 
 def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
-  """All clusters `pairs` (P, 2) of one node bucket, in fixed-size chunks."""
+  """All clusters `pairs` (P, 2) of one node bucket, in chunks."""
   size = _tsp_config(num_nodes, config).chunk
   out = []
   for start, stop in _chunks(len(pairs), size):
-    chunk = np.full((size, 2), -1, np.int32)
+    chunk = np.full((_chunk_size(stop - start, size), 2), -1, np.int32)
     chunk[:stop - start] = pairs[start:stop]
-    travel = _stage_travel(batch, alloc, jnp.asarray(chunk), keys, num_nodes,
-                           config)
-    out.append(_stage_tsp(*travel, config))
+    inputs = _stage_gather(batch, alloc, jnp.asarray(chunk), keys, num_nodes)
+    dist = _stage_travel(inputs, config.max_los_cells)
+    out.append(_stage_tsp(inputs.idx, inputs.node_mask, dist, inputs.key, config))
   # Chunks are dispatched asynchronously; read them back once all are queued.
   # Returns routes (P, num_nodes - 1), forward and reverse lengths (P,).
   return tuple(np.concatenate([np.asarray(res[i]) for res in out])[:len(pairs)]
@@ -332,12 +469,21 @@ def _solve_clusters(batch, alloc, keys, sizes, live, config):
   return routes, fwd, rev
 
 
+def _chunk_size(num: int, size: int) -> int:
+  """Padded size of a chunk of `num` <= `size` clusters: `size`, or for a short
+  last chunk the next power of two (at least 4), so a re-plan of a few
+  scenarios does not pay for a whole chunk of padding while the sizes that
+  compile stay few (4, 8, ..., size)."""
+  return min(size, max(4, 1 << max(0, math.ceil(math.log2(max(num, 1))))))
+
+
 def _chunks(num: int, size: int):
   """Yields (start, stop) chunks of `size` covering range(num).
 
   Clusters of one node bucket go through the TSP stage in chunks of the
-  solver's own chunk size, so each bucket compiles once whatever the number of
-  clusters and padding wastes less than one chunk per bucket.
+  solver's own chunk size, the last one padded to `_chunk_size`, so each bucket
+  compiles a few programs whatever the number of clusters, and padding wastes
+  less than half of the last chunk.
   """
   for start in range(0, num, size):
     yield start, min(start + size, num)
@@ -400,7 +546,10 @@ def _check_config(config: PlannerConfig):
             ("horizon_waypoints", config.horizon_waypoints >= 1),
             ("travel_cost_per_s", config.travel_cost_per_s >= 0),
             ("ascent_sweeps", config.ascent_sweeps >= 1),
-            ("entropy_threshold", 0 <= config.entropy_threshold < math.log(2)))
+            ("entropy_threshold", 0 <= config.entropy_threshold < math.log(2)),
+            ("tune_steps", config.tune_steps >= 1),
+            ("tune_learning_rate", math.isfinite(config.tune_learning_rate)
+             and config.tune_learning_rate > 0))
   for field, ok in checks:
     if not ok:
       raise ValueError(f"config.{field}: invalid value {getattr(config, field)!r}")
@@ -409,14 +558,24 @@ def _check_config(config: PlannerConfig):
 
 
 def plan_batch(batch: Scenario, key: chex.Array,
-               config: PlannerConfig = PlannerConfig(), *, eta=None) -> Plan:
+               config: PlannerConfig = PlannerConfig(), *, eta=None,
+               devices=None, chunk_size: int | None = None) -> Plan:
   """Plans every scenario of a batch.
+
+  The batch axis is sharded over the local devices (`kctss_jax.distributed`):
+  rows padded to a multiple of the device count, each device planning its
+  shard, padding rows dropped; the plans are the same, bit for bit, as on
+  one device.
 
   Args:
     batch: a batched `Scenario` (from `kctss_jax.stack`).
     key: one PRNG key (split into one per scenario) or an array of B keys.
     config: planner settings.
     eta: optional (B, K) clustering weights replacing the competency.
+    devices: None (every local device), a count, or a sequence of local
+      devices to shard the batch over.
+    chunk_size: plan at most this many scenarios at a time (working memory of
+      one chunk); None plans the batch at once.
 
   Returns:
     A batched `Plan`: waypoints (B, Wp, 2), waypoint_mask (B, Wp), assignment
@@ -435,6 +594,10 @@ def plan_batch(batch: Scenario, key: chex.Array,
       raise ValueError(f"eta: expected ({b}, {num_agents}) positive finite "
                        f"weights, got shape {eta.shape}")
     eta = jnp.asarray(eta)
+  if distributed.splits(b, devices, chunk_size):
+    return distributed.map_batch(
+        lambda s, k, e: plan_batch(s, k, config, eta=e), (batch, keys, eta),
+        devices=devices, chunk_size=chunk_size)
 
   cov = _stage_coverage(batch, config.entropy_threshold)
   most = int(jnp.max(cov.wp.count))
@@ -445,7 +608,15 @@ def plan_batch(batch: Scenario, key: chex.Array,
     capacity = config.max_waypoints
   else:
     capacity = max(16, _pow2(most))
+  if eta is None and config.tuned_competency:
+    eta = _stage_tune(batch, cov, capacity, config)
+  retile = config.per_agent_tiling
+  # The later stages do not read the options: one compiled program serves
+  # every variant.
+  config = _without_options(config)
   alloc = _stage_allocate(batch, cov, eta, capacity, config)
+  if retile:
+    alloc = _retiled_allocation(batch, cov, alloc, config)
   del cov
 
   sizes = np.asarray(alloc.sizes)                       # (B, K)

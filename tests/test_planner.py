@@ -181,16 +181,19 @@ def test_waf_is_zero_for_a_split_in_proportion_to_ability():
 
 def test_tsp_programs_are_shared_across_batch_sizes():
   rng = np.random.default_rng(2)
+  # Two agents each, so both batches' clusters fill one smallest chunk (4).
   make = lambda n: kctss_jax.stack(
-      [scenario_lib.random_scenario(rng, height=12, width=12, num_agents=3,
+      [scenario_lib.random_scenario(rng, height=12, width=12, num_agents=2,
                                     num_obstacles=0, fov_cells_range=(3, 3))
        for _ in range(n)], pad_to=(12, 12, 4))
   config = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=4, population=2, children=2),
                          max_waypoints=32)
-  kctss_jax.plan_batch(make(3), jax.random.key(0), config)
+  kctss_jax.plan_batch(make(2), jax.random.key(0), config)
   before = dict(planner.TRACE_COUNTS)
-  kctss_jax.plan_batch(make(2), jax.random.key(1), config)
-  # A new batch size retraces the stages that read the batch, but the TSP
-  # solve works on chunks of clusters and is reused.
+  kctss_jax.plan_batch(make(1), jax.random.key(1), config)
+  # A new batch size retraces the stages that read the batch (the gather of
+  # the clusters' inputs among them), but the travel matrices and the TSP
+  # solve work on chunks of clusters and are reused.
+  assert planner.TRACE_COUNTS["gather"] > before["gather"]
+  assert planner.TRACE_COUNTS["travel"] == before["travel"]
   assert planner.TRACE_COUNTS["tsp"] == before["tsp"]
-  assert planner.TRACE_COUNTS["travel"] > before["travel"]
