@@ -1,0 +1,241 @@
+"""Shared pieces of the studies: paths, tables, figures, timing, scenarios."""
+from __future__ import annotations
+
+import csv
+import io as _io
+import json
+import math
+import os
+import statistics
+import time
+from typing import Sequence
+
+import numpy as np
+
+from kctss_jax import maps as maps_lib
+from kctss_jax.scenario import from_grid, largest_region
+from kctss_jax.types import Scenario
+
+
+def shared_dir() -> str:
+  """The folder of shared data: `$KCTSS_SHARED`, else `../shared` beside the checkout."""
+  env = os.environ.get("KCTSS_SHARED")
+  if env:
+    return env
+  here = os.path.dirname(os.path.abspath(__file__))
+  return os.path.normpath(os.path.join(here, "..", "..", "..", "shared"))
+
+
+def shared_path(*parts: str) -> str:
+  """A file under the shared folder; FileNotFoundError naming it if absent."""
+  path = os.path.join(shared_dir(), *parts)
+  if not os.path.exists(path):
+    raise FileNotFoundError(
+        f"{path}: not found (set KCTSS_SHARED to the folder holding data/ and maps/)")
+  return path
+
+
+def study_dir(out_dir: str, name: str) -> str:
+  path = os.path.join(out_dir, name)
+  os.makedirs(path, exist_ok=True)
+  return path
+
+
+def fmt(value, digits: int = 2) -> str:
+  """A table cell: floats rounded, None and NaN as '-'."""
+  if value is None:
+    return "-"
+  if isinstance(value, (float, np.floating)):
+    if not math.isfinite(float(value)):
+      return "-"
+    return f"{float(value):.{digits}f}"
+  return str(value)
+
+
+def pm(mean, std, digits: int = 1) -> str:
+  """'mean +- std' for a Markdown cell."""
+  return f"{fmt(mean, digits)} +- {fmt(std, digits)}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence]) -> str:
+  """A GitHub Markdown table (cells formatted with `fmt`)."""
+  lines = ["| " + " | ".join(header) + " |",
+           "| " + " | ".join("---" for _ in header) + " |"]
+  for row in rows:
+    lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+  return "\n".join(lines) + "\n"
+
+
+def write_outputs(path: str, name: str, *, md_header: Sequence[str],
+                  md_rows: Sequence[Sequence], csv_header: Sequence[str],
+                  csv_rows: Sequence[Sequence], summary: dict,
+                  notes: str = "", figure=None) -> dict:
+  """Writes NAME.md (title, table, notes), NAME.csv, NAME.png and summary.json.
+
+  Args:
+    path: the study's folder (from `study_dir`).
+    name: file stem.
+    md_header: Markdown column names.
+    md_rows: Markdown rows (already rounded where wanted).
+    csv_header: CSV column names (the raw data, one row per measurement).
+    csv_rows: CSV rows.
+    summary: JSON-serialisable dict, also returned.
+    notes: Markdown text placed under the table.
+    figure: a matplotlib Figure saved as NAME.png (then closed).
+
+  Returns:
+    `summary` with the written file paths under "files" and the machine's
+    load averages (1, 5, 15 min) when it was written.
+  """
+  files = {}
+  md = os.path.join(path, f"{name}.md")
+  text = f"# {summary.get('title', name)}\n\n" + markdown_table(md_header, md_rows)
+  if notes:
+    text += "\n" + notes.strip() + "\n"
+  _write_text(md, text)
+  files["markdown"] = md
+  buf = _io.StringIO()
+  writer = csv.writer(buf, lineterminator="\n")
+  writer.writerow(csv_header)
+  for row in csv_rows:
+    writer.writerow([_csv_cell(v) for v in row])
+  out_csv = os.path.join(path, f"{name}.csv")
+  _write_text(out_csv, buf.getvalue())
+  files["csv"] = out_csv
+  if figure is not None:
+    png = os.path.join(path, f"{name}.png")
+    figure.savefig(png, dpi=110, bbox_inches="tight")
+    import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+    plt.close(figure)
+    files["figure"] = png
+  summary = dict(summary, files=files, load_average_at_end=os.getloadavg())
+  _write_text(os.path.join(path, "summary.json"),
+              json.dumps(_jsonable(summary), indent=1) + "\n")
+  return summary
+
+
+def _csv_cell(v):
+  if isinstance(v, (float, np.floating)):
+    return repr(float(v)) if math.isfinite(float(v)) else ""
+  if isinstance(v, (np.integer, np.bool_)):
+    return v.item()
+  return v
+
+
+def _jsonable(obj):
+  if isinstance(obj, dict):
+    return {str(k): _jsonable(v) for k, v in obj.items()}
+  if isinstance(obj, (list, tuple)):
+    return [_jsonable(v) for v in obj]
+  if isinstance(obj, np.ndarray):
+    return _jsonable(obj.tolist())
+  if isinstance(obj, (np.floating, float)):
+    return float(obj) if math.isfinite(float(obj)) else None
+  if isinstance(obj, (np.integer, np.bool_)):
+    return obj.item()
+  return obj
+
+
+def _write_text(path: str, text: str) -> None:
+  maps_lib.atomic_write(path, text.encode())
+
+
+def new_figure(ncols: int = 1, nrows: int = 1, size=(5.0, 4.0)):
+  """A matplotlib figure on the Agg backend (no display needed)."""
+  import matplotlib  # pylint: disable=g-import-not-at-top
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt  # pylint: disable=g-import-not-at-top
+  fig, axes = plt.subplots(nrows, ncols, figsize=(size[0] * ncols, size[1] * nrows),
+                           squeeze=False)
+  return fig, axes
+
+
+def timed(fn, *args, **kwargs):
+  """Runs fn, blocks on its result; returns (seconds, result)."""
+  import jax  # pylint: disable=g-import-not-at-top
+  t0 = time.perf_counter()
+  out = jax.block_until_ready(fn(*args, **kwargs))
+  return time.perf_counter() - t0, out
+
+
+def median(values) -> float:
+  return float(statistics.median(values))
+
+
+def mean_std(values) -> tuple[float, float]:
+  """Mean and population std of the finite values (NaN, NaN when none)."""
+  arr = np.asarray(values, np.float64)
+  arr = arr[np.isfinite(arr)]
+  if arr.size == 0:
+    return float("nan"), float("nan")
+  return float(arr.mean()), float(arr.std())
+
+
+def random_starts(rng: np.random.Generator, free: np.ndarray, num: int,
+                  cell_size: float, *, region: np.ndarray | None = None,
+                  min_gap_cells: int = 0) -> np.ndarray:
+  """Distinct random start positions (x, y) in metres on one connected region.
+
+  Args:
+    rng: numpy generator.
+    free: (H, W) bool.
+    num: how many starts.
+    cell_size: metres per cell.
+    region: (H, W) bool cells to draw from; default the largest free region.
+    min_gap_cells: try to keep starts this many cells apart (Chebyshev).
+
+  Returns:
+    (num, 2) float64 cell centres.
+  """
+  region = largest_region(free) if region is None else region
+  cells = np.argwhere(region)
+  if len(cells) < num:
+    raise ValueError(f"num: {num} starts do not fit on {len(cells)} free cells")
+  picked = []
+  for _ in range(50 * num):
+    c = cells[rng.integers(len(cells))]
+    if all(np.max(np.abs(c - p)) >= min_gap_cells for p in picked) and \
+        not any((c == p).all() for p in picked):
+      picked.append(c)
+    if len(picked) == num:
+      break
+  while len(picked) < num:  # gap could not be kept: any distinct cells
+    c = cells[rng.integers(len(cells))]
+    if not any((c == p).all() for p in picked):
+      picked.append(c)
+  rc = np.asarray(picked)
+  return (rc[:, ::-1] + 0.5) * cell_size
+
+
+def obstacle_map(rng: np.random.Generator, size: int, *, num_rects: int | None = None,
+                 max_side_frac: float = 0.12) -> np.ndarray:
+  """Square map with random rectangles, reduced to its largest free region.
+
+  Args:
+    rng: numpy generator.
+    size: side in cells.
+    num_rects: rectangles; default size // 10.
+    max_side_frac: largest rectangle side as a share of the map side.
+
+  Returns:
+    (size, size) bool free grid (one 4-connected region).
+  """
+  free = np.ones((size, size), bool)
+  n = size // 10 if num_rects is None else num_rects
+  top = max(3, int(size * max_side_frac))
+  for _ in range(n):
+    h, w = rng.integers(2, top, 2)
+    r, c = rng.integers(0, size - h), rng.integers(0, size - w)
+    free[r:r + h, c:c + w] = False
+  return free & largest_region(free)
+
+
+def hetero_scenario(rng: np.random.Generator, free: np.ndarray, num_agents: int,
+                    *, cell_size: float = 1.0, speed_range=(0.5, 2.0),
+                    fov_cells=(3, 5, 7), prior=None) -> Scenario:
+  """Random starts, speeds and FoVs (the first agent has the smallest FoV)."""
+  xy = random_starts(rng, free, num_agents, cell_size)
+  speed = rng.uniform(*speed_range, num_agents)
+  fov = rng.choice(np.asarray(fov_cells, float), num_agents) * cell_size
+  fov[0] = min(fov_cells) * cell_size
+  return from_grid(free, xy, speed, fov, cell_size=cell_size, prior=prior)

@@ -1,0 +1,145 @@
+"""The studies package: registry, outputs, the stand-in maps, one quick study."""
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from kctss_jax import studies
+from kctss_jax.scenario import largest_region
+from kctss_jax.studies import common, maps as maps_study, table1, table2, waf
+
+SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
+needs_shared = pytest.mark.skipif(
+    not os.path.isdir(os.path.join(SHARED, "maps")),
+    reason="../shared (MovingAI maps, SCoPP data) is not beside the checkout")
+
+
+def test_names_match_modules():
+  assert studies.NAMES == ("table1", "table2", "waf", "scaling", "resilience", "maps")
+  for name in studies.NAMES:
+    module = __import__(f"kctss_jax.studies.{name}", fromlist=["run"])
+    assert module.NAME == name and callable(module.run)
+
+
+def test_unknown_study_is_rejected(tmp_path):
+  with pytest.raises(ValueError, match="name: unknown study 'table3'"):
+    studies.run("table3", str(tmp_path), quick=True)
+  assert not os.listdir(tmp_path)
+
+
+def test_write_outputs_round_trip(tmp_path):
+  fig, axes = common.new_figure(1, 1)
+  axes[0, 0].plot([0, 1], [1, 0])
+  path = common.study_dir(str(tmp_path), "demo")
+  rows = [(1, 0.25, True), (2, float("nan"), False)]
+  out = common.write_outputs(
+      path, "demo", md_header=("a", "b"), md_rows=[(1, 0.123456), ("x", None)],
+      csv_header=("k", "v", "ok"), csv_rows=rows,
+      summary=dict(title="Demo", value=np.float32(1.5), arr=np.arange(3)),
+      notes="a note", figure=fig)
+  md = open(out["files"]["markdown"]).read()
+  assert md.startswith("# Demo\n") and "| 1 | 0.12 |" in md and "| x | - |" in md
+  assert md.rstrip().endswith("a note")
+  with open(out["files"]["csv"]) as f:
+    got = list(csv.reader(f))
+  assert got == [["k", "v", "ok"], ["1", "0.25", "True"], ["2", "", "False"]]
+  assert os.path.getsize(out["files"]["figure"]) > 1000
+  saved = json.load(open(os.path.join(path, "summary.json")))
+  assert saved["value"] == 1.5 and saved["arr"] == [0, 1, 2]
+
+
+def test_pm_and_fmt():
+  assert common.pm(180.224, 21.23, 2) == "180.22 +- 21.23"
+  assert common.fmt(float("inf")) == "-" and common.fmt(3) == "3"
+
+
+@pytest.mark.parametrize("name,shape,cell", [("apartment", (20, 40), 0.5),
+                                             ("home_outdoor", (40, 50), 1.0),
+                                             ("disaster_town", (50, 50), 2.0)])
+def test_stand_in_maps(name, shape, cell):
+  free, cs, prior, buildings = table2.build_map(name)
+  assert free.shape == shape and cs == cell
+  # One connected free region with obstacles in it.
+  assert (largest_region(free) == free).all() and 0.6 < free.mean() < 0.95
+  if name == "disaster_town":
+    assert len(buildings) == 9
+    # The prior is highest beside the buildings: cells within 6 m of one have
+    # a larger mean than the cells farther away.
+    ys, xs = (np.mgrid[0:shape[0], 0:shape[1]] + 0.5) * cs
+    near = np.zeros(shape, bool)
+    for x0, y0, x1, y1 in buildings:
+      dx = np.maximum(np.maximum(x0 - xs, xs - x1), 0)
+      dy = np.maximum(np.maximum(y0 - ys, ys - y1), 0)
+      near |= np.hypot(dx, dy) <= 6.0
+    assert prior[free & near].mean() > 1.5 * prior[free & ~near].mean()
+    assert prior.max() == pytest.approx(0.5) and (prior[~free] == 0).all()
+  else:
+    assert prior is None
+
+
+@pytest.mark.parametrize("name", table2.MAP_NAMES)
+def test_teams_differ_in_one_skill(name):
+  speed, fov = table2.team(name, "speed")
+  assert len(set(fov)) == 1 and len(set(speed)) == len(speed)
+  speed, fov = table2.team(name, "fov")
+  assert len(set(speed)) == 1 and len(set(fov)) > 1
+  assert len(speed) == table2.SETUP[name]["agents"]
+
+
+def test_trials_start_on_free_cells_and_targets_on_the_map():
+  group, targets, (free, cell, _) = table2.scenarios("apartment", 3, seed=1)
+  assert len(group) == 6 and targets.shape == (6, 2)
+  for s in group:
+    xy = np.asarray(s.agents_xy)
+    rc = np.floor(xy[:, ::-1] / cell).astype(int)
+    assert free[rc[:, 0], rc[:, 1]].all()
+    assert len({tuple(r) for r in rc}) == len(rc)
+  rc = np.floor(targets[:, ::-1] / cell).astype(int)
+  assert free[rc[:, 0], rc[:, 1]].all()
+
+
+def test_paired_difference():
+  d, se = table2._paired([10.0, 20.0, 30.0], [8.0, 18.0, 31.0])  # pylint: disable=protected-access
+  assert d == pytest.approx(-1.0) and se == pytest.approx(np.std([-2, -2, 1], ddof=1) / np.sqrt(3))
+
+
+def test_unit_fov_grows_with_the_map():
+  assert maps_study.unit_fov_cells(32, 32) == 3
+  assert maps_study.unit_fov_cells(256, 256) == 7
+  assert all(maps_study.unit_fov_cells(n, n) % 2 == 1 for n in range(8, 400, 7))
+
+
+@needs_shared
+def test_table1_scenario_is_scopps_map():
+  s = table1.load_scenario()
+  assert int(np.sum(np.asarray(s.prior) > 0)) == 1686
+  assert np.asarray(s.speed_mps).tolist() == [4.0] * 13
+  assert np.asarray(s.fov_m).tolist() == [2.0] * 13
+  assert np.ptp(np.asarray(s.agents_xy), axis=0).tolist() == [0.0, 0.0]
+  small = table1.load_scenario(crop=16, robots=3)
+  assert np.shape(small.free) == (16, 16) and np.shape(small.speed_mps) == (3,)
+  assert np.asarray(small.prior).max() == 0.5
+
+
+def test_missing_shared_folder_names_the_file(tmp_path, monkeypatch):
+  monkeypatch.setenv("KCTSS_SHARED", str(tmp_path))
+  with pytest.raises(FileNotFoundError, match="scopp_baseline_cells.json"):
+    table1.load_scenario()
+
+
+@pytest.mark.slow
+def test_waf_study_quick(tmp_path):
+  out = waf.run(str(tmp_path), quick=True, count=2, agents=(3,))
+  files = out["files"]
+  assert {os.path.basename(p) for p in files.values()} == {"waf.md", "waf.csv", "waf.png"}
+  with open(files["csv"]) as f:
+    rows = list(csv.DictReader(f))
+  assert [int(r["agents"]) for r in rows] == [3, 3]
+  values = np.array([float(r["waf"]) for r in rows])
+  assert (values >= 0).all() and np.isfinite(values).all()
+  stat = out["stats"][0]
+  assert stat["mean"] == pytest.approx(values.mean()) and stat["scenarios"] == 2
+  assert out["all_means_below_bound"] == bool(values.mean() < 0.4)
+  assert "| 3 | 24x24 | 2 |" in open(files["markdown"]).read()
