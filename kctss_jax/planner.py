@@ -271,14 +271,18 @@ def _retiled_allocation(batch, cov, alloc, config):
   """Re-tiles after the clustering; capacity chosen on the host."""
   tiles = _stage_retile(batch, cov, alloc)
   most = int(jnp.max(jnp.sum(tiles.count, axis=1)))
-  if config.max_waypoints is not None:
-    if most > config.max_waypoints:
-      raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
-                       f"than the {most} per-agent waypoints a scenario needs")
-    capacity = config.max_waypoints
-  else:
-    capacity = max(16, _pow2(most))
+  capacity = _waypoint_capacity(most, config, "per-agent waypoints")
   return _stage_retile_compact(batch, cov, alloc, tiles, capacity)
+
+
+def _waypoint_capacity(most: int, config: PlannerConfig, what: str) -> int:
+  """Static waypoint capacity: `config.max_waypoints`, or a power of two >= 16."""
+  if config.max_waypoints is None:
+    return max(16, _pow2(most))
+  if most > config.max_waypoints:
+    raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
+                     f"than the {most} {what} a scenario needs")
+  return config.max_waypoints
 
 
 # ---------------------------------------------------------------- stage 3
@@ -600,14 +604,7 @@ def plan_batch(batch: Scenario, key: chex.Array,
         devices=devices, chunk_size=chunk_size)
 
   cov = _stage_coverage(batch, config.entropy_threshold)
-  most = int(jnp.max(cov.wp.count))
-  if config.max_waypoints is not None:
-    if most > config.max_waypoints:
-      raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
-                       f"than the {most} waypoints a scenario needs")
-    capacity = config.max_waypoints
-  else:
-    capacity = max(16, _pow2(most))
+  capacity = _waypoint_capacity(int(jnp.max(cov.wp.count)), config, "waypoints")
   if eta is None and config.tuned_competency:
     eta = _stage_tune(batch, cov, capacity, config)
   retile = config.per_agent_tiling
