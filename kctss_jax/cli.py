@@ -138,6 +138,9 @@ _SWEEP_FLAGS = {
                                                help="with --tsp-steps (4)")),
     "max_waypoints": (("--max-waypoints",), dict(
         type=int, metavar="N", help="fixed waypoint capacity (default: per batch)")),
+    "competency_exponent": (("--competency-exponent",), dict(
+        type=float, metavar="Q", help="clustering weights eta ** Q (default 1, the "
+        "paper's; 0.5 splits the area in proportion to the sweep rate)")),
 }
 
 

@@ -263,8 +263,16 @@ def _without_options(config: PlannerConfig) -> PlannerConfig:
   default = PlannerConfig()
   return dataclasses.replace(
       config, per_agent_tiling=False, tuned_competency=False,
+      competency_exponent=default.competency_exponent,
       tune_steps=default.tune_steps,
       tune_learning_rate=default.tune_learning_rate)
+
+
+@functools.partial(jax.jit, static_argnames="exponent")
+def _competency_weights(batch: Scenario, exponent: float) -> chex.Array:
+  """(B, K) clustering weights `eta ** exponent` from the paper's competency."""
+  eta = jax.vmap(clustering.competency)(batch.speed_mps, batch.fov_m, batch.agent_mask)
+  return eta ** exponent
 
 
 def _retiled_allocation(batch, cov, alloc, config):
@@ -551,6 +559,8 @@ def _check_config(config: PlannerConfig):
             ("travel_cost_per_s", config.travel_cost_per_s >= 0),
             ("ascent_sweeps", config.ascent_sweeps >= 1),
             ("entropy_threshold", 0 <= config.entropy_threshold < math.log(2)),
+            ("competency_exponent", math.isfinite(config.competency_exponent)
+             and config.competency_exponent >= 0),
             ("tune_steps", config.tune_steps >= 1),
             ("tune_learning_rate", math.isfinite(config.tune_learning_rate)
              and config.tune_learning_rate > 0))
@@ -607,6 +617,9 @@ def plan_batch(batch: Scenario, key: chex.Array,
   capacity = _waypoint_capacity(int(jnp.max(cov.wp.count)), config, "waypoints")
   if eta is None and config.tuned_competency:
     eta = _stage_tune(batch, cov, capacity, config)
+  elif (eta is None and config.use_competency
+        and config.competency_exponent != 1.0):
+    eta = _competency_weights(batch, config.competency_exponent)
   retile = config.per_agent_tiling
   # The later stages do not read the options: one compiled program serves
   # every variant.

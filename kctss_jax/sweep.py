@@ -109,6 +109,9 @@ class SweepSpec:
     tsp_population: TSP population (with tsp_steps).
     tsp_children: TSP children (with tsp_steps).
     max_waypoints: fixed waypoint capacity (None: from each batch).
+    competency_exponent: `PlannerConfig.competency_exponent` of the plans
+      with competency (1: the paper's weights; 0.5: areas in proportion to
+      the sweep rate).
   """
   maps: tuple[str, ...] = ("random-32x32",)
   agents: tuple[int, ...] = (3,)
@@ -128,6 +131,7 @@ class SweepSpec:
   tsp_population: int = 6
   tsp_children: int = 4
   max_waypoints: int | None = None
+  competency_exponent: float = 1.0
 
   def __post_init__(self):
     validate(self)
@@ -153,6 +157,9 @@ class SweepSpec:
       parts += [f"tsp={self.tsp_steps}/{self.tsp_population}/{self.tsp_children}"]
     if self.max_waypoints is not None:
       parts += [f"max_waypoints={self.max_waypoints}"]
+    if self.competency_exponent != 1.0:
+      # Only when not the paper's, so files written before the option resume.
+      parts += [f"competency_exponent={_text(float(self.competency_exponent))}"]
     return ";".join(parts)
 
 
@@ -215,6 +222,9 @@ def validate(spec: SweepSpec) -> None:
     v = getattr(spec, field)
     if v is not None and (not _is_int(v) or v < 1):
       _fail(field, f"must be an integer >= 1 (or unset), got {v!r}")
+  if not _is_num(spec.competency_exponent) or spec.competency_exponent < 0:
+    _fail("competency_exponent", f"must be a number >= 0, got "
+          f"{spec.competency_exponent!r}")
   if spec.mission is not None and spec.mission not in MISSION_MODES:
     _fail("mission", f"must be one of {list(MISSION_MODES)} (or unset), got "
           f"{spec.mission!r}")
@@ -349,7 +359,8 @@ def planner_config(spec: SweepSpec, competency: bool):
     tsp = TSPConfig(steps=spec.tsp_steps, population=spec.tsp_population,
                     children=spec.tsp_children)
   return PlannerConfig(use_competency=competency, tsp=tsp,
-                       max_waypoints=spec.max_waypoints)
+                       max_waypoints=spec.max_waypoints,
+                       competency_exponent=float(spec.competency_exponent))
 
 
 def mission_config(spec: SweepSpec, competency: bool):
@@ -665,7 +676,7 @@ CONFIG_KEYS = ("maps", "sizes", "agents", "teams", "competency",
                "failure_rates", "seeds", "first_seed", "batch", "mission",
                "obstacles", "speed_range", "fov_cells_range", "dt_s",
                "max_time_s", "tsp_steps", "tsp_population", "tsp_children",
-               "max_waypoints", "out")
+               "max_waypoints", "competency_exponent", "out")
 _LISTS = ("maps", "sizes", "agents", "teams", "competency", "failure_rates")
 
 
@@ -793,7 +804,7 @@ def spec_from_options(options: dict) -> SweepSpec:
   for key in ("tsp_steps", "max_waypoints"):
     if o.get(key) is not None:
       kwargs[key] = _as_int(o[key], key)
-  for key in ("dt_s", "max_time_s"):
+  for key in ("dt_s", "max_time_s", "competency_exponent"):
     if o.get(key) is not None:
       kwargs[key] = _as_float(o[key], key)
   if o.get("mission") not in (None, "", "plan", "none", False):

@@ -126,6 +126,12 @@ class PlannerConfig:
       centroid (the paper's rule for robots that start close together).
     use_competency: False gives eta = 1 for every agent (the paper's
       "without coverage competency" baseline).
+    competency_exponent: the clustering weighs agent j's distances by
+      `eta_j ** competency_exponent`. 1 is the paper's rule; it gives an
+      agent an area that grows like the square of its sweep rate (a
+      multiplicatively weighted Voronoi cell), so the WAF is the spread of the
+      sweep rates. 0.5 gives areas in proportion to the sweep rate. The WAF is
+      always scored with the paper's eta.
     max_los_cells: longest straight segment, in cells, tested for line of
       sight between two waypoints; longer hops go through other waypoints.
     horizon_waypoints: waypoints at the start of each candidate path whose
@@ -154,6 +160,7 @@ class PlannerConfig:
   cluster_tol: float = 1e-3
   min_points: int = 1
   use_competency: bool = True
+  competency_exponent: float = 1.0
   max_los_cells: int = 24
   horizon_waypoints: int = 8
   travel_cost_per_s: float = 1.0

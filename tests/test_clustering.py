@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 from kctss_jax import clustering
@@ -114,6 +115,28 @@ def test_competent_agent_gets_more_waypoints():
   assert abs(even[0] - even[1]) <= 20
   skewed = sizes([1.0, 0.5])
   assert skewed[1] > 1.5 * skewed[0]
+
+
+@pytest.mark.parametrize("rate_ratio, starts", [
+    (2.0, [[20.0, 10.0], [20.0, 30.0]]), (4.0, [[5.0, 5.0], [35.0, 35.0]])])
+def test_paper_weights_give_the_faster_agent_a_quadratic_share(rate_ratio, starts):
+  # Distances weighted by eta make a multiplicatively weighted Voronoi cell,
+  # whose area grows like (1 / eta) ** 2: the waf study's WAF comes from this.
+  # Weights eta ** 0.5 bring the split closer to the sweep-rate ratio.
+  rc = np.argwhere(np.ones((40, 40), bool)).astype(np.int32)
+  eta = np.array([1.0, 1.0 / rate_ratio], np.float32)
+  def share_ratio(weights):
+    out = clustering.cluster(jnp.asarray(rc), jnp.ones(len(rc), bool),
+                             jnp.ones((len(rc), 2), bool),
+                             jnp.asarray(starts, jnp.float32), jnp.ones(2, bool),
+                             jnp.asarray(weights, jnp.float32), max_iters=50,
+                             tol=1e-3, min_points=1)
+    counts = np.bincount(np.asarray(out.assignment), minlength=2)
+    return counts[1] / counts[0]
+  paper, root = share_ratio(eta), share_ratio(eta ** 0.5)
+  assert paper >= rate_ratio ** 2
+  assert paper > root > 1.0
+  assert abs(np.log(root / rate_ratio)) < abs(np.log(paper / rate_ratio))
 
 
 def test_fresh_centroid_for_agents_starting_on_the_same_spot():

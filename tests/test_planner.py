@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import kctss_jax
-from kctss_jax import belief, geodesic, metrics, planner, scenario as scenario_lib
+from kctss_jax import belief, clustering, geodesic, metrics, planner, scenario as scenario_lib
 from kctss_jax.types import PlannerConfig
 
 from conftest import reachable_from
@@ -148,6 +148,16 @@ def test_without_competency_uses_unit_weights():
   np.testing.assert_array_equal(np.asarray(p.eta), 1.0)
   q = kctss_jax.plan(s, jax.random.key(0), FAST, eta=np.array([1.0, 0.5, 0.25]))
   np.testing.assert_allclose(np.asarray(q.eta), [1.0, 0.5, 0.25])
+  # competency_exponent: weights eta ** q, the same plan as passing them;
+  # the WAF is still scored with the paper's eta.
+  paper = np.asarray(clustering.competency(s.speed_mps, s.fov_m, s.agent_mask))
+  r = kctss_jax.plan(s, jax.random.key(0), dataclasses.replace(FAST, competency_exponent=0.5))
+  np.testing.assert_allclose(np.asarray(r.eta), paper ** 0.5, rtol=1e-6)
+  e = kctss_jax.plan(s, jax.random.key(0), FAST, eta=paper ** 0.5)
+  np.testing.assert_array_equal(np.asarray(r.assignment), np.asarray(e.assignment))
+  np.testing.assert_allclose(
+      float(r.waf), float(metrics.waf(r.allocated_area_m2, jnp.asarray(paper), s.agent_mask)),
+      rtol=1e-5)
 
 
 def test_bad_planner_inputs():
@@ -159,6 +169,8 @@ def test_bad_planner_inputs():
     kctss_jax.plan_batch(batch, jax.random.key(0), FAST, eta=np.zeros((2, 3)))
   with pytest.raises(ValueError, match="^config.cluster_iters:"):
     kctss_jax.plan_batch(batch, jax.random.key(0), PlannerConfig(cluster_iters=0))
+  with pytest.raises(ValueError, match="^config.competency_exponent:"):
+    kctss_jax.plan_batch(batch, jax.random.key(0), PlannerConfig(competency_exponent=-1.0))
   with pytest.raises(ValueError, match="^config.max_waypoints:"):
     kctss_jax.plan_batch(batch, jax.random.key(0), PlannerConfig(max_waypoints=2))
   with pytest.raises(ValueError, match="^batch:"):

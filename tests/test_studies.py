@@ -136,10 +136,14 @@ def test_waf_study_quick(tmp_path):
   assert {os.path.basename(p) for p in files.values()} == {"waf.md", "waf.csv", "waf.png"}
   with open(files["csv"]) as f:
     rows = list(csv.DictReader(f))
-  assert [int(r["agents"]) for r in rows] == [3, 3]
+  assert [int(r["agents"]) for r in rows] == [3, 3, 3, 3]
+  assert [float(r["competency_exponent"]) for r in rows] == [1.0, 1.0, 0.5, 0.5]
   values = np.array([float(r["waf"]) for r in rows])
   assert (values >= 0).all() and np.isfinite(values).all()
-  stat = out["stats"][0]
-  assert stat["mean"] == pytest.approx(values.mean()) and stat["scenarios"] == 2
-  assert out["all_means_below_bound"] == bool(values.mean() < 0.4)
-  assert "| 3 | 24x24 | 2 |" in open(files["markdown"]).read()
+  for n, stat in enumerate(out["stats"]):
+    assert stat["mean"] == pytest.approx(values[2 * n:2 * n + 2].mean())
+    assert stat["scenarios"] == 2
+  assert out["all_means_below_bound"] == bool(values[:2].mean() < 0.4)
+  assert out["all_means_below_bound_per_exponent"]["0.5"] == bool(values[2:].mean() < 0.4)
+  text = open(files["markdown"]).read()
+  assert "| 3 | 24x24 | 1.0 | 2 |" in text and "| 3 | 24x24 | 0.5 | 2 |" in text

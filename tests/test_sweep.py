@@ -184,9 +184,14 @@ def test_config_files_and_flags(tmp_path):
   # Flags override the file; --sizes replaces the whole map axis.
   args = cli.build_parser().parse_args(
       ["sweep", "--config", str(tmp_path / "s.toml"), "--sizes", "20",
-       "--agents", "5", "--competency", "without", "--out", "x.jsonl"])
+       "--agents", "5", "--competency", "without", "--out", "x.jsonl",
+       "--competency-exponent", "0.5"])
   options, out = cli.sweep_options(args)
   spec = sweep.spec_from_options(options)
+  assert spec.competency_exponent == 0.5
+  assert "competency_exponent=0.5" in spec.options()
+  assert "competency_exponent" not in specs[0].options()
+  assert sweep.planner_config(spec, True).competency_exponent == 0.5
   assert out == "x.jsonl" and spec.maps == ("random-20x20",)
   assert spec.agents == (5,) and spec.competency == (False,)
   assert spec.teams == ("speed", "fov") and spec.seeds == 3
@@ -207,6 +212,7 @@ def test_config_files_and_flags(tmp_path):
     (dict(mission="hunt"), "mission: must be one of"),
     (dict(speed_range=[2.0, 1.0]), "speed_range: must be"),
     (dict(agents=[3, 3]), "agents: has repeated values"),
+    (dict(competency_exponent=-0.5), "competency_exponent: must be a number >= 0"),
 ])
 def test_bad_settings_name_the_field(options, message):
   with pytest.raises(ValueError, match=message):
