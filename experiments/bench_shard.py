@@ -43,6 +43,15 @@ def _scenarios(first: int, num: int, args):
     yield make_scenario(rng, args.size, args.agents, args.unit_fov)
 
 
+def _current_rss_gib():
+  """Resident memory now (Linux /proc), else NaN."""
+  try:
+    with open("/proc/self/statm") as f:
+      return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**30
+  except (OSError, ValueError):
+    return float("nan")
+
+
 def _load():
   return os.getloadavg()[0] if hasattr(os, "getloadavg") else None
 
@@ -88,7 +97,7 @@ def memory_child(args) -> dict:
   from kctss_jax import distributed, planner  # pylint: disable=g-import-not-at-top
   rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
   n = args.num[0]
-  makespan, waf, chunk_s = [], [], []
+  makespan, waf, chunk_s, trail = [], [], [], []
   t0 = time.perf_counter()
   last = t0
   for start, stop, plan in distributed.stream(
@@ -99,7 +108,13 @@ def memory_child(args) -> dict:
     now = time.perf_counter()
     chunk_s.append(now - last)
     last = now
-    print(f"  {stop}/{n} scenarios, {chunk_s[-1]:.1f} s, peak {rss():.2f} GiB",
+    # Programs traced so far: a peak that rises with them is compiled code
+    # (new waypoint / TSP buckets), not data kept from earlier chunks.
+    traces = sum(planner.TRACE_COUNTS.values())
+    trail.append(dict(scenarios=stop, peak_gib=rss(), now_gib=_current_rss_gib(),
+                      traces=traces))
+    print(f"  {stop}/{n} scenarios, {chunk_s[-1]:.1f} s, peak {rss():.2f} GiB, "
+          f"now {trail[-1]['now_gib']:.2f} GiB, {traces} programs traced",
           file=sys.stderr, flush=True)
   total = time.perf_counter() - t0
   warm = chunk_s[1:] or chunk_s
@@ -109,7 +124,8 @@ def memory_child(args) -> dict:
               warm_scenarios_per_s=args.chunk / statistics.median(warm),
               makespan_s_mean=float(np.concatenate(makespan).mean()),
               waf_mean=float(np.concatenate(waf).mean()),
-              local_devices=len(jax.local_devices()), load_1min_end=_load())
+              local_devices=len(jax.local_devices()), load_1min_end=_load(),
+              per_chunk=trail)
 
 
 def memory(args) -> dict:

@@ -2,14 +2,17 @@
 
 Random heterogeneous scenarios (speeds 0.5-2 m/s, FoVs of 3-9 cells with a
 3 and a 9 in every team, random starts, rectangular obstacles), whole
-coverage-mode missions with `kctss_jax.simulate_batch`, four planner variants
-on the same scenarios and keys in one run:
+coverage-mode missions with `kctss_jax.simulate_batch`, planner variants on
+the same scenarios and keys in one run (default: the first four):
 
 - paper: unit tiles, the paper's competency `eta = SR_min / SR`;
 - tiling: per-agent FoV tiling (`PlannerConfig.per_agent_tiling`);
 - tuned: weights fitted to the completion-time surrogate
   (`PlannerConfig.tuned_competency`);
-- both.
+- both;
+- root: weights `eta ** 0.5` (`PlannerConfig.competency_exponent`), areas in
+  proportion to the sweep rate; root_tiling: that with the tiling
+  (`--variants paper,root,root_tiling`).
 
 The variants are planner config switches, so re-plans during a mission use
 them too. Reports completion time and WAF (mean, std, quartiles), the paired
@@ -39,6 +42,8 @@ VARIANTS = {
     "tiling": dict(per_agent_tiling=True),
     "tuned": dict(tuned_competency=True),
     "both": dict(per_agent_tiling=True, tuned_competency=True),
+    "root": dict(competency_exponent=0.5),
+    "root_tiling": dict(competency_exponent=0.5, per_agent_tiling=True),
 }
 
 
@@ -156,7 +161,7 @@ def main():
   parser.add_argument("--tsp-steps", type=int, default=16)
   parser.add_argument("--check-s", type=float, default=5.0)
   parser.add_argument("--max-time-s", type=float, default=1800.0)
-  parser.add_argument("--variants", default=",".join(VARIANTS))
+  parser.add_argument("--variants", default="paper,tiling,tuned,both")
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--out", default="results/beyond/beyond.json")
   parser.add_argument("--figure", default="results/beyond/beyond.png")
