@@ -18,6 +18,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from kctss_jax.ordered import ordered_sum
+
 
 def competency(speed_mps: chex.Array, fov_m: chex.Array,
                agent_mask: chex.Array) -> chex.Array:
@@ -131,7 +133,7 @@ def cluster(rc: chex.Array, wp_mask: chex.Array, reach: chex.Array,
   reach = reach | (~wp_mask[:, None] & (jnp.arange(num_agents) == 0)[None, :])
 
   def cost_of(best):
-    return jnp.sum(jnp.where(wp_mask, best, 0.0))
+    return ordered_sum(jnp.where(wp_mask, best, 0.0))
 
   def step(state):
     centroids, _, prev_cost, it, _ = state

@@ -18,6 +18,8 @@ from __future__ import annotations
 import chex
 import jax.numpy as jnp
 
+from kctss_jax.ordered import ordered_sum
+
 
 def waf(area_m2: chex.Array, eta: chex.Array, agent_mask: chex.Array) -> chex.Array:
   """Waypoint Allocation Factor (see the module docstring).
@@ -32,8 +34,8 @@ def waf(area_m2: chex.Array, eta: chex.Array, agent_mask: chex.Array) -> chex.Ar
   """
   load = jnp.where(agent_mask, area_m2 * eta, 0.0)
   n = jnp.maximum(jnp.sum(agent_mask), 1)
-  mean = jnp.sum(load) / n
-  var = jnp.sum(jnp.where(agent_mask, (load - mean) ** 2, 0.0)) / n
+  mean = ordered_sum(load) / n
+  var = ordered_sum(jnp.where(agent_mask, (load - mean) ** 2, 0.0)) / n
   return jnp.where(mean > 0, jnp.sqrt(var) / jnp.maximum(mean, 1e-30), 0.0)
 
 

@@ -39,6 +39,7 @@ from kctss_jax import selection
 from kctss_jax import tiling
 from kctss_jax import tsp
 from kctss_jax import waypoints
+from kctss_jax.ordered import ordered_sum
 from kctss_jax.scenario import is_batched, stack
 from kctss_jax.types import Plan, PlannerConfig, Scenario
 
@@ -334,7 +335,7 @@ def _route_lengths(dist, tour, node_mask):
   safe = jnp.where(tour >= 0, tour, 0)
   nxt = jnp.roll(safe, -1)
   hop = jnp.where(pos + 1 < n_valid, dist[safe, nxt], 0.0)
-  forward = jnp.sum(hop)
+  forward = ordered_sum(hop)
   first = safe[1]
   last = safe[jnp.maximum(n_valid - 1, 0)]
   has = n_valid > 1

@@ -30,6 +30,8 @@ import math
 import jax
 import jax.numpy as jnp
 
+from kctss_jax.ordered import ordered_sum
+
 # A cell centre this far (in cells) outside the FoV square still counts as
 # seen, so that cells exactly on the boundary are seen despite rounding.
 _BOUNDARY_TOL = 1e-4
@@ -179,7 +181,7 @@ def information_gain(entropy, points_xy, point_mask, fov_m, cell_size,
   """
   _, _, gain = _path_cells(entropy, points_xy, point_mask, fov_m, cell_size,
                            max_radius_cells)
-  return jnp.sum(gain)
+  return ordered_sum(gain.reshape(-1))
 
 
 def _union_gain(entropy, ids, include):
@@ -196,7 +198,7 @@ def _union_gain(entropy, ids, include):
   entropy = jnp.asarray(entropy, jnp.float32)
   counts = jnp.zeros(entropy.size, jnp.int32).at[ids.reshape(-1)].add(
       include.reshape(-1).astype(jnp.int32))
-  return jnp.sum(jnp.where(counts > 0, entropy.reshape(-1), 0.0))
+  return ordered_sum(jnp.where(counts > 0, entropy.reshape(-1), 0.0))
 
 
 def team_information_gain(entropy, points_xy, point_mask, fov_m, cell_size,
@@ -298,7 +300,7 @@ def _candidates(entropy, cell_size, fov_m, speed_mps, agent_mask,
 
 def _tie_scale(cand):
   """(K,) per-agent scale of the utilities, for the tie tolerance."""
-  return jnp.sum(jnp.sum(cand["gain"], axis=-1) + cand["cost"], axis=-1)
+  return ordered_sum(ordered_sum(cand["gain"], axis=-1) + cand["cost"], axis=-1)
 
 
 def _exhaustive(cand, num_cells, num_slots):
@@ -350,12 +352,12 @@ def _exhaustive(cand, num_cells, num_slots):
     chosen_mask = jnp.sum(
         jnp.left_shift(1, 2 * slots[None, :i] + lower_dirs), axis=-1)
     blocked = (seen_mask[i][:, :, None] & chosen_mask) != 0  # (2, X, 2^i)
-    table = jnp.sum(jnp.where(blocked, 0.0, gain[i][:, :, None]), axis=1)
+    table = ordered_sum(jnp.where(blocked, 0.0, gain[i][:, :, None]), axis=1)
     direction = (combos >> i) & 1
     gain_total = gain_total + table[direction, combos & (2 ** i - 1)]
     cost_total = cost_total + cost[i][direction]
   utility = gain_total - cost_total
-  scale = 1.0 + jnp.sum(_tie_scale(dict(gain=gain, cost=cost)))
+  scale = 1.0 + ordered_sum(_tie_scale(dict(gain=gain, cost=cost)))
   near_best = utility >= jnp.max(utility) - _TIE_RTOL * scale
   # Lowest index among the ties: no agent is reversed for nothing.
   best = jnp.argmax(near_best).astype(jnp.int32)
@@ -393,7 +395,7 @@ def _coordinate_ascent(entropy, cand, sweeps):
     current = reverse[k].astype(jnp.int32)
     counts = counts.at[ids_k[current]].add(-inc_k[current])
     seen = counts[ids_k] > 0
-    value = jnp.sum(jnp.where(seen, 0.0, gain[k]), axis=-1) - cost[k]
+    value = ordered_sum(jnp.where(seen, 0.0, gain[k]), axis=-1) - cost[k]
     flip = value[1] > value[0] + tol[k]
     chosen = flip.astype(jnp.int32)
     counts = counts.at[ids_k[chosen]].add(inc_k[chosen])
@@ -402,8 +404,8 @@ def _coordinate_ascent(entropy, cand, sweeps):
   counts, reverse = jax.lax.fori_loop(
       0, sweeps * num_agents, move, (counts, jnp.zeros(num_agents, bool)))
   # The counts are exact (integers), so the union is read off them.
-  gain_total = jnp.sum(jnp.where(counts > 0, entropy.reshape(-1), 0.0))
-  cost_total = jnp.sum(jnp.where(reverse, cost[:, 1], cost[:, 0]))
+  gain_total = ordered_sum(jnp.where(counts > 0, entropy.reshape(-1), 0.0))
+  cost_total = ordered_sum(jnp.where(reverse, cost[:, 1], cost[:, 0]))
   return reverse, gain_total - cost_total
 
 
@@ -413,7 +415,7 @@ def _chosen_utility(entropy, cand, reverse):
   ids = jnp.take_along_axis(cand["ids"], pick, axis=1)
   first = jnp.take_along_axis(cand["first"], pick, axis=1)
   cost = jnp.take_along_axis(cand["cost"], pick[:, :, 0], axis=1)
-  return _union_gain(entropy, ids, first) - jnp.sum(cost)
+  return _union_gain(entropy, ids, first) - ordered_sum(cost.reshape(-1))
 
 
 def team_utility(entropy, cell_size, fov_m, speed_mps, agent_mask,

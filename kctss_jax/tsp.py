@@ -28,6 +28,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from kctss_jax.ordered import ordered_sum
 from kctss_jax.types import TSPConfig
 
 _INF = jnp.inf
@@ -84,7 +85,7 @@ def tour_length(dist: jax.Array, tours: jax.Array, mask: jax.Array,
     safe = jnp.maximum(t, 0)
     on = (t >= 0) & m[safe]
     hop = d[safe[:-1], safe[1:]]
-    length = jnp.sum(jnp.where(on[:-1] & on[1:], hop, 0.0))
+    length = ordered_sum(jnp.where(on[:-1] & on[1:], hop, 0.0))
     if objective == "cycle":
       count = jnp.sum(on)
       last = safe[jnp.maximum(count - 1, 0)]
@@ -157,7 +158,7 @@ def _working_matrix(dist: jax.Array, order: jax.Array, n: jax.Array,
 
 def _path_cost(w: jax.Array, t: jax.Array) -> jax.Array:
   """Cost of visiting compact positions in order ``t``: (M,) -> ()."""
-  return jnp.sum(w[t[:-1], t[1:]])
+  return ordered_sum(w[t[:-1], t[1:]])
 
 
 # ----------------------------------------------------------------------------
