@@ -35,6 +35,14 @@ def reachable_from(free: np.ndarray, starts_rc) -> np.ndarray:
   return seen
 
 
+def chebyshev_covered(is_wp: np.ndarray, radius: int) -> np.ndarray:
+  """Cells within Chebyshev distance `radius` of a waypoint (numpy reference)."""
+  out = np.zeros_like(is_wp)
+  for r, c in np.argwhere(is_wp):
+    out[max(r - radius, 0):r + radius + 1, max(c - radius, 0):c + radius + 1] = True
+  return out
+
+
 @pytest.fixture
 def rng():
   return np.random.default_rng(0)

@@ -101,19 +101,23 @@ def test_padding_and_padded_agents_do_not_change_the_result():
   assert (np.asarray(padded.assignment)[n:] == -1).all()
 
 
+def _open_grid_counts(side, starts, eta, tol):
+  """Waypoints per agent when every cell of an open side x side grid is one."""
+  rc = np.argwhere(np.ones((side, side), bool)).astype(np.int32)
+  k = len(starts)
+  out = clustering.cluster(jnp.asarray(rc), jnp.ones(len(rc), bool),
+                           jnp.ones((len(rc), k), bool),
+                           jnp.asarray(starts, jnp.float32), jnp.ones(k, bool),
+                           jnp.asarray(eta, jnp.float32), max_iters=50, tol=tol,
+                           min_points=1)
+  return np.bincount(np.asarray(out.assignment), minlength=k)
+
+
 def test_competent_agent_gets_more_waypoints():
-  rc = np.array([(r, c) for r in range(20) for c in range(20)], np.int32)
-  start = np.array([[10.2, 4.3], [9.7, 15.1]], np.float32)
-  reach = np.ones((len(rc), 2), bool)
-  def sizes(eta):
-    out = clustering.cluster(jnp.asarray(rc), jnp.ones(len(rc), bool),
-                             jnp.asarray(reach), jnp.asarray(start),
-                             jnp.ones(2, bool), jnp.asarray(eta, jnp.float32),
-                             max_iters=50, tol=1e-4, min_points=1)
-    return np.bincount(np.asarray(out.assignment), minlength=2)
-  even = sizes([1.0, 1.0])
+  start = [[10.2, 4.3], [9.7, 15.1]]
+  even = _open_grid_counts(20, start, [1.0, 1.0], 1e-4)
   assert abs(even[0] - even[1]) <= 20
-  skewed = sizes([1.0, 0.5])
+  skewed = _open_grid_counts(20, start, [1.0, 0.5], 1e-4)
   assert skewed[1] > 1.5 * skewed[0]
 
 
@@ -123,15 +127,9 @@ def test_paper_weights_give_the_faster_agent_a_quadratic_share(rate_ratio, start
   # Distances weighted by eta make a multiplicatively weighted Voronoi cell,
   # whose area grows like (1 / eta) ** 2: the waf study's WAF comes from this.
   # Weights eta ** 0.5 bring the split closer to the sweep-rate ratio.
-  rc = np.argwhere(np.ones((40, 40), bool)).astype(np.int32)
   eta = np.array([1.0, 1.0 / rate_ratio], np.float32)
   def share_ratio(weights):
-    out = clustering.cluster(jnp.asarray(rc), jnp.ones(len(rc), bool),
-                             jnp.ones((len(rc), 2), bool),
-                             jnp.asarray(starts, jnp.float32), jnp.ones(2, bool),
-                             jnp.asarray(weights, jnp.float32), max_iters=50,
-                             tol=1e-3, min_points=1)
-    counts = np.bincount(np.asarray(out.assignment), minlength=2)
+    counts = _open_grid_counts(40, starts, weights, 1e-3)
     return counts[1] / counts[0]
   paper, root = share_ratio(eta), share_ratio(eta ** 0.5)
   assert paper >= rate_ratio ** 2

@@ -10,7 +10,7 @@ import kctss_jax
 from kctss_jax import belief, clustering, planner, scenario as scenario_lib, tiling, waypoints
 from kctss_jax.types import PlannerConfig
 
-from conftest import random_free_grid, reachable_from
+from conftest import chebyshev_covered, random_free_grid, reachable_from
 
 FAST = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=8, population=2, children=2),
                      max_waypoints=64)
@@ -19,15 +19,6 @@ TILED = dataclasses.replace(FAST, per_agent_tiling=True)
 _generate = jax.jit(waypoints.generate)
 _owner = jax.jit(tiling.region_owner)
 _retile = jax.jit(tiling.retile)
-
-
-def chebyshev_seen(is_wp: np.ndarray, radius: int) -> np.ndarray:
-  """Cells within Chebyshev distance `radius` of a waypoint (numpy)."""
-  h, w = is_wp.shape
-  out = np.zeros_like(is_wp)
-  for r, c in np.argwhere(is_wp):
-    out[max(r - radius, 0):r + radius + 1, max(c - radius, 0):c + radius + 1] = True
-  return out
 
 
 def owner_reference(is_wp, wp_agent, targets, reach, agent_mask, radius):
@@ -102,7 +93,7 @@ def test_retile_covers_each_region_with_own_fov(seed):
     region = (owner == a) & agent_mask[a]
     np.testing.assert_array_equal(np.asarray(tiles.region[a]), region)
     # Complete coverage of the region with the agent's own FoV.
-    assert not (region & ~chebyshev_seen(is_wp[a], radius)).any()
+    assert not (region & ~chebyshev_covered(is_wp[a], radius)).any()
     # Waypoints only where the agent can go, none without a region.
     assert not (is_wp[a] & ~reach[a]).any()
     if not region.any():
@@ -111,7 +102,7 @@ def test_retile_covers_each_region_with_own_fov(seed):
     for r, c in np.argwhere(is_wp[a]):
       others = is_wp[a].copy()
       others[r, c] = False
-      assert (region & ~chebyshev_seen(others, radius)).any()
+      assert (region & ~chebyshev_covered(others, radius)).any()
   np.testing.assert_array_equal(np.asarray(tiles.count), is_wp.sum(axis=(1, 2)))
 
 
@@ -158,7 +149,7 @@ def test_planner_per_agent_tiling():
       np.testing.assert_array_equal(np.sort(t["routes"][a]), mine)
       mine_map = np.zeros_like(free)
       mine_map[wp_rc[mine, 0], wp_rc[mine, 1]] = True
-      seen |= chebyshev_seen(mine_map, int(fov[a] / cs // 2))
+      seen |= chebyshev_covered(mine_map, int(fov[a] / cs // 2))
     # The team still sees every target cell, each agent with its own FoV.
     assert not (targets & ~seen).any()
     # Waypoints grouped by agent; the regions partition the target cells.

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from conftest import random_free_grid, reachable_from
+from conftest import chebyshev_covered, random_free_grid, reachable_from
 from kctss_jax import waypoints
 
 
@@ -41,14 +41,6 @@ def sequential_waypoints(targets: np.ndarray, candidates: np.ndarray,
               max(cc - radius, 0):cc + radius + 1] = True
       covered &= targets
   return is_wp
-
-
-def chebyshev_covered(is_wp: np.ndarray, radius: int) -> np.ndarray:
-  h, w = is_wp.shape
-  out = np.zeros_like(is_wp)
-  for r, c in np.argwhere(is_wp):
-    out[max(r - radius, 0):r + radius + 1, max(c - radius, 0):c + radius + 1] = True
-  return out
 
 
 _generate = jax.jit(waypoints.generate)
