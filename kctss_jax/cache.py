@@ -6,6 +6,9 @@ folder and loaded by the next one with the same JAX version and shapes. JAX
 writes each entry through a temporary file and a rename, so several processes
 of one sweep can share the folder.
 
+Beside the compiled programs, `programs.stored_jit` keeps the traced
+programs (folder ``programs``) so a new process skips tracing as well.
+
 Environment:
   KCTSS_CACHE_DIR: the folder (default ``$XDG_CACHE_HOME/kctss_jax/xla``, else
     ``~/.cache/kctss_jax/xla``).
@@ -15,6 +18,8 @@ import os
 import shutil
 
 import jax
+
+from kctss_jax import programs
 
 _OFF = ("0", "off", "false", "no")
 # Entries are kept for programs that took at least this long to compile (s):
@@ -81,12 +86,14 @@ def info(path: str | None = None) -> dict:
   """Describes the cache folder.
 
   Returns:
-    ``{"dir", "enabled", "entries", "bytes"}``: the folder, whether JAX
-    writes to it now, the number of compiled programs stored, their bytes.
+    ``{"dir", "enabled", "entries", "programs", "bytes"}``: the folder,
+    whether JAX writes to it now, the number of compiled programs stored, the
+    number of traced programs kept beside them (`programs.stored_jit`), and
+    the bytes of both.
   """
   path = os.path.abspath(path or jax.config.jax_compilation_cache_dir
                          or default_dir())
-  entries, size = 0, 0
+  entries, traced, size = 0, 0, 0
   if os.path.isdir(path):
     for root, _, files in os.walk(path):
       for name in files:
@@ -95,15 +102,18 @@ def info(path: str | None = None) -> dict:
         except OSError:
           continue
         entries += name.endswith("-cache")  # JAX keeps a "-atime" file beside
+        traced += name.endswith(programs.SUFFIX)
   return {"dir": path, "enabled": bool(jax.config.jax_compilation_cache_dir),
-          "entries": entries, "bytes": size}
+          "entries": entries, "programs": traced, "bytes": size}
 
 
 def clear(path: str | None = None) -> int:
-  """Removes every entry of the cache folder; returns the number removed."""
+  """Removes every entry of the cache folder; returns the number removed
+  (compiled and traced programs)."""
   path = os.path.abspath(path or jax.config.jax_compilation_cache_dir
                          or default_dir())
-  removed = info(path)["entries"]
+  found = info(path)
+  removed = found["entries"] + found["programs"]
   if os.path.isdir(path):
     shutil.rmtree(path, ignore_errors=True)
     os.makedirs(path, exist_ok=True)

@@ -484,7 +484,8 @@ def run_cache(args) -> int:
   else:
     result = cache.info()
     text = (f"dir: {result['dir']}\nenabled: {'yes' if result['enabled'] else 'no'}"
-            f"\nentries: {result['entries']}\nsize: "
+            f"\nentries: {result['entries']}\nprograms: {result['programs']}"
+            f"\nsize: "
             f"{result['bytes'] / 2 ** 20:.1f} MiB")
   print(json.dumps(result, indent=1) if args.cache_json else text)
   return 0

@@ -34,6 +34,7 @@ import numpy as np
 
 from kctss_jax import buckets
 from kctss_jax import geodesic
+from kctss_jax import programs
 
 _TWO_PI = 2.0 * math.pi
 
@@ -159,7 +160,7 @@ def _los_one(free, cell_size, start_xy, waypoints_xy, route, max_los_cells):
   return hop_valid & ~clear
 
 
-@functools.partial(jax.jit, static_argnames="max_los_cells")
+@functools.partial(programs.stored_jit, static_argnames="max_los_cells")
 def detour_hops(free, cell_size, start_xy, waypoints_xy, routes, max_los_cells):
   """Hops without line of sight.
 
@@ -267,7 +268,7 @@ def _assemble_one(free, cell_size, start_xy, waypoints_xy, route, need,
   return path, total.astype(jnp.int32), truncated
 
 
-@functools.partial(jax.jit, static_argnames=("num_detours", "num_steps",
+@functools.partial(programs.stored_jit, static_argnames=("num_detours", "num_steps",
                                              "path_capacity"))
 def assemble_paths(free, cell_size, start_xy, waypoints_xy, routes, need,
                    num_detours, num_steps, path_capacity):

@@ -72,7 +72,7 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
     The batched `Plan` (see `plan_batch`).
   """
   cov = stages.coverage(batch, config.entropy_threshold)
-  capacity = stages.waypoint_capacity(int(jnp.max(cov.wp.count)), config,
+  capacity = stages.waypoint_capacity(int(np.max(np.asarray(cov.wp.count))), config,
                                       "waypoints")
   if eta is None and config.tuned_competency:
     eta = stages.tune(batch, cov, capacity, config)
@@ -98,8 +98,10 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
 
   fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
   max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))
-  return stages.select(batch, alloc, jnp.asarray(routes), jnp.asarray(fwd),
-                       jnp.asarray(rev), max_radius, config)
+  # Host arrays go to the device as they are (jnp.asarray compiles a copy).
+  routes, fwd, rev = (jax.device_put(x) if isinstance(x, np.ndarray) else x
+                      for x in (routes, fwd, rev))
+  return stages.select(batch, alloc, routes, fwd, rev, max_radius, config)
 
 
 def _minmax_routes(batch, cov, alloc, keys, config):

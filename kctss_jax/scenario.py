@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from kctss_jax.errors import fail
@@ -41,6 +41,14 @@ def pad(scenario: Scenario, height: int, width: int, num_agents: int) -> Scenari
   Returns:
     The padded `Scenario`.
   """
+  return Scenario(**{name: jax.device_put(v) for name, v in
+                      _pad_arrays(scenario, height, width, num_agents).items()})
+
+
+def _pad_arrays(scenario: Scenario, height: int, width: int,
+                num_agents: int) -> dict:
+  """`pad`'s fields as numpy arrays: copies on the host, where a device-side
+  pad or concatenate would compile a small program per shape."""
   h, w = np.shape(scenario.free)
   k = np.shape(scenario.speed_mps)[0]
   for field, have, want in (("height", h, height), ("width", w, width),
@@ -48,15 +56,17 @@ def pad(scenario: Scenario, height: int, width: int, num_agents: int) -> Scenari
     if want < have:
       fail("pad_to", f"{field} {want} is smaller than the scenario's {have}")
   dh, dw, dk = height - h, width - w, num_agents - k
-  first = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], dk, axis=0)], axis=0)
-  return Scenario(
-      free=jnp.pad(scenario.free, ((0, dh), (0, dw))),
-      prior=jnp.pad(scenario.prior, ((0, dh), (0, dw))),
-      agents_xy=first(scenario.agents_xy),
-      speed_mps=first(scenario.speed_mps),
-      fov_m=first(scenario.fov_m),
-      agent_mask=jnp.concatenate([scenario.agent_mask, jnp.zeros((dk,), bool)]),
-      cell_size=scenario.cell_size,
+  first = lambda a: np.concatenate([a, np.repeat(a[:1], dk, axis=0)], axis=0)
+  grid = lambda a: np.pad(np.asarray(a), ((0, dh), (0, dw)))
+  return dict(
+      free=grid(scenario.free),
+      prior=grid(scenario.prior),
+      agents_xy=first(np.asarray(scenario.agents_xy)),
+      speed_mps=first(np.asarray(scenario.speed_mps)),
+      fov_m=first(np.asarray(scenario.fov_m)),
+      agent_mask=np.concatenate([np.asarray(scenario.agent_mask),
+                                 np.zeros((dk,), bool)]),
+      cell_size=np.asarray(scenario.cell_size),
   )
 
 
@@ -85,9 +95,9 @@ def stack(scenarios: Sequence[Scenario], *,
     if len(pad_to) != 3:
       fail("pad_to", f"must be (height, width, num_agents), got {pad_to}")
     target = tuple(int(v) for v in pad_to)
-  padded = [pad(s, *target) for s in scenarios]
+  padded = [_pad_arrays(s, *target) for s in scenarios]
   return Scenario(**{
-      name: jnp.stack([getattr(s, name) for s in padded])
+      name: jax.device_put(np.stack([s[name] for s in padded]))
       for name in ("free", "prior", "agents_xy", "speed_mps", "fov_m",
                    "agent_mask", "cell_size")
   })

@@ -30,6 +30,7 @@ from kctss_jax import clustering
 from kctss_jax import competency
 from kctss_jax import geodesic
 from kctss_jax import metrics
+from kctss_jax import programs
 from kctss_jax import selection
 from kctss_jax import tiling
 from kctss_jax import waypoints
@@ -63,7 +64,7 @@ def _coverage_one(scenario: Scenario, entropy_threshold: float) -> Coverage:
   return Coverage(fields=fields, targets=targets, wp=wp)
 
 
-@functools.partial(jax.jit, static_argnames="entropy_threshold")
+@functools.partial(programs.stored_jit, static_argnames="entropy_threshold")
 def coverage(batch: Scenario, entropy_threshold: float) -> Coverage:
   # One scenario at a time: a vmapped distance sweep walks B times the memory
   # per step and ran 2-4x slower per scenario on a CPU.
@@ -136,7 +137,7 @@ def _allocate_one(scenario: Scenario, cov: Coverage, eta_override,
                      eta_paper=eta_paper, iterations=result.iterations)
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "config"))
+@functools.partial(programs.stored_jit, static_argnames=("capacity", "config"))
 def allocate(batch, cov, eta, capacity, config):
   if eta is None:
     return jax.vmap(lambda s, c: _allocate_one(s, c, None, capacity, config))(batch, cov)
@@ -168,7 +169,7 @@ def _fit_problem(scenario: Scenario, cov: Coverage, capacity: int,
       agent_mask=scenario.agent_mask, pitch_cells=pitch, cell_size=cs)
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "config"))
+@functools.partial(programs.stored_jit, static_argnames=("capacity", "config"))
 def tune(batch, cov, capacity, config):
   """(B, K) clustering weights fitted to the completion-time surrogate."""
   fit_config = competency.FitConfig(steps=config.tune_steps,
@@ -184,7 +185,7 @@ def tune(batch, cov, capacity, config):
   return jax.vmap(one)(batch, cov)
 
 
-@jax.jit
+@programs.stored_jit
 def _stage_retile(batch, cov, alloc):
   """Each agent's region re-tiled with its own FoV (`kctss_jax.tiling`)."""
 
@@ -202,7 +203,7 @@ def _stage_retile(batch, cov, alloc):
   return jax.vmap(one)(batch, cov, alloc)
 
 
-@functools.partial(jax.jit, static_argnames="capacity")
+@functools.partial(programs.stored_jit, static_argnames="capacity")
 def _stage_retile_compact(batch, cov, alloc, tiles, capacity):
   """The allocation over the per-agent waypoints, grouped by agent."""
 
@@ -231,7 +232,7 @@ def without_options(config: PlannerConfig) -> PlannerConfig:
       tune_learning_rate=default.tune_learning_rate)
 
 
-@functools.partial(jax.jit, static_argnames="exponent")
+@functools.partial(programs.stored_jit, static_argnames="exponent")
 def competency_weights(batch: Scenario, exponent: float) -> chex.Array:
   """(B, K) clustering weights `eta ** exponent` from the paper's competency."""
   eta = jax.vmap(clustering.competency)(batch.speed_mps, batch.fov_m, batch.agent_mask)
@@ -259,7 +260,7 @@ def waypoint_capacity(most: int, config: PlannerConfig, what: str) -> int:
 # ---------------------------------------------------------------- stage 4
 
 
-@functools.partial(jax.jit, static_argnames=("max_radius_cells", "config"))
+@functools.partial(programs.stored_jit, static_argnames=("max_radius_cells", "config"))
 def select(batch, alloc, routes, fwd, rev, max_radius_cells, config):
 
   def one(scenario, alloc, routes, fwd, rev):

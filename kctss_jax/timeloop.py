@@ -20,6 +20,7 @@ from kctss_jax import belief as belief_lib
 from kctss_jax import footprint
 from kctss_jax import geodesic
 from kctss_jax import motion
+from kctss_jax import programs
 from kctss_jax import sensing as sensing_lib
 from kctss_jax.types import MissionConfig
 
@@ -186,7 +187,7 @@ def predict_kernels(config: MissionConfig, cell_size: float):
   return (ox, tuple(float(v) for v in kx), oy, tuple(float(v) for v in ky))
 
 
-@functools.partial(jax.jit, static_argnames=("config", "substeps", "num_steps",
+@functools.partial(programs.stored_jit, static_argnames=("config", "substeps", "num_steps",
                                              "check_every", "kernels", "window"))
 def run_segment(st: State, sx: Static, curve, step, config: MissionConfig,
          substeps: int, num_steps: int, check_every: int, kernels, window: int):
@@ -209,7 +210,7 @@ def run_segment(st: State, sx: Static, curve, step, config: MissionConfig,
   return st, curve, step
 
 
-@functools.partial(jax.jit, static_argnames=("config", "window"))
+@functools.partial(programs.stored_jit, static_argnames=("config", "window"))
 def initial_sense(st: State, sx: Static, config: MissionConfig, window: int):
   """Readings at the start positions (time 0)."""
   def one(st, sx):
@@ -228,7 +229,7 @@ def initial_sense(st: State, sx: Static, config: MissionConfig, window: int):
   return jax.vmap(one)(st, sx)
 
 
-@jax.jit
+@programs.stored_jit
 def reachable_cells(free, agents_xy, agent_mask, cell_size):
   def one(f, xy, m, cs):
     fields = geodesic.distance_fields(f, geodesic.cell_of(xy, cs), m, cs)
@@ -236,7 +237,7 @@ def reachable_cells(free, agents_xy, agent_mask, cell_size):
   return lax.map(lambda a: one(*a), (free, agents_xy, agent_mask, cell_size))
 
 
-@jax.jit
+@programs.stored_jit
 def draw_targets(keys, prior, reachable):
   def one(key, p, r):
     w = jnp.where(r, p, 0.0)

@@ -20,6 +20,7 @@ import numpy as np
 
 from kctss_jax import buckets
 from kctss_jax import geodesic
+from kctss_jax import programs
 from kctss_jax import tsp
 from kctss_jax.ordered import ordered_sum
 from kctss_jax.types import PlannerConfig
@@ -97,7 +98,7 @@ class _ClusterInputs:
   key: chex.Array         # (C,) PRNG keys, fold_in(scenario key, agent)
 
 
-@functools.partial(jax.jit, static_argnames="num_nodes")
+@functools.partial(programs.stored_jit, static_argnames="num_nodes")
 def _stage_gather(batch, alloc, pairs, keys, num_nodes):
   """Per-cluster inputs of the clusters `pairs` (C, 2) = (scenario, agent).
 
@@ -119,7 +120,7 @@ def _stage_gather(batch, alloc, pairs, keys, num_nodes):
   return jax.vmap(one_cluster)(pairs)
 
 
-@functools.partial(jax.jit, static_argnames="max_los_cells")
+@functools.partial(programs.stored_jit, static_argnames="max_los_cells")
 def _stage_travel(inputs: _ClusterInputs, max_los_cells: int):
   """Travel matrices (C, N, N) of a chunk of clusters (any batch size)."""
 
@@ -139,7 +140,7 @@ def _stage_travel(inputs: _ClusterInputs, max_los_cells: int):
                                     lambda _: blank, c), inputs)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@functools.partial(programs.stored_jit, static_argnames=("config",))
 def _stage_tsp(idx, node_mask, dist, cluster_keys, config):
   """TSPs of one chunk of clusters, independent of the batch they came from.
 

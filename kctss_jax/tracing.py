@@ -14,15 +14,21 @@ from typing import Iterator
 import jax
 
 
+# A program loaded by `programs.stored_jit` instead of traced logs this.
+_LOADED = "Loaded stored program"
+
+
 class _TraceLog(logging.Handler):
-  """Counts jax's "Finished tracing <name>" records per function name."""
+  """Counts programs built per function name: jax's "Finished tracing <name>"
+  records and `programs`' "Loaded stored program <name>" records."""
 
   def __init__(self):
     super().__init__(logging.DEBUG)
     self.counts = collections.Counter()
 
   def emit(self, record):
-    found = re.match(r"Finished tracing (\S+) for ", record.getMessage())
+    found = re.match(rf"(?:Finished tracing|{_LOADED}) (\S+) for ",
+                     record.getMessage())
     if found:
       self.counts[found.group(1)] += 1
 
@@ -32,7 +38,8 @@ def count_traces() -> Iterator[collections.Counter]:
   """How often each jitted function is traced inside the block.
 
   Reads the records of `jax.log_compiles` (a jitted function is traced once
-  per new shape or static argument), so a caller can check compile-once
+  per new shape or static argument) and the programs `programs.stored_jit`
+  loads from disk instead of tracing them, so a caller can check compile-once
   behaviour of the package's stages without any counter in the package.
 
   Yields:
@@ -41,12 +48,18 @@ def count_traces() -> Iterator[collections.Counter]:
   """
   handler = _TraceLog()
   logger = logging.getLogger("jax")
+  stored = logging.getLogger("kctss_jax.programs")
+  level = stored.level
   logger.addHandler(handler)
+  stored.addHandler(handler)
+  stored.setLevel(logging.DEBUG)
   try:
     with jax.log_compiles():
       yield handler.counts
   finally:
     logger.removeHandler(handler)
+    stored.removeHandler(handler)
+    stored.setLevel(level)
 
 
 __all__ = ["count_traces"]

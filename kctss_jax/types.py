@@ -11,6 +11,7 @@ import math
 from typing import Literal, NoReturn
 
 import chex
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -219,13 +220,15 @@ class Scenario:
     _check_starts(xy, free, cs)
     prior_arr = _as_prior(prior, free)
     return cls(
-        free=jnp.asarray(free),
-        prior=jnp.asarray(prior_arr, jnp.float32),
-        agents_xy=jnp.asarray(xy, jnp.float32),
-        speed_mps=jnp.asarray(speed, jnp.float32),
-        fov_m=jnp.asarray(fov, jnp.float32),
-        agent_mask=jnp.ones((num_agents,), bool),
-        cell_size=jnp.asarray(cs, jnp.float32),
+        # Converted on the host and put on the device as they are: jnp.asarray
+        # and device-side conversions compile a small program each.
+        free=jax.device_put(np.asarray(free, bool)),
+        prior=jax.device_put(np.asarray(prior_arr, np.float32)),
+        agents_xy=jax.device_put(np.asarray(xy, np.float32)),
+        speed_mps=jax.device_put(np.asarray(speed, np.float32)),
+        fov_m=jax.device_put(np.asarray(fov, np.float32)),
+        agent_mask=jax.device_put(np.ones((num_agents,), bool)),
+        cell_size=jax.device_put(np.asarray(cs, np.float32)),
     )
 
 

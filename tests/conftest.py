@@ -4,6 +4,10 @@ import os
 # Tests run on the CPU; keep XLA from grabbing every core's worth of threads
 # per process when pytest runs several.
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite compiles through jax.jit (its programs and compilation-cache
+# entries are those of the kernels); tests/test_programs.py turns the
+# traced-program folder on for itself.
+os.environ.setdefault("KCTSS_PROGRAMS", "0")
 
 import numpy as np
 import pytest

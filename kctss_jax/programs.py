@@ -1,0 +1,261 @@
+"""Traced programs kept on disk, so a new process neither traces nor lowers them.
+
+JAX's persistent compilation cache (`cache.py`) stores compiled executables,
+but every process still traces each program and lowers it to find its cache
+key: for the planner's TSP programs that is seconds each, most of the first
+call of a process whose compilation cache is warm. `stored_jit` keeps the
+lowered program (a `jax.export` serialisation) in the ``programs`` folder of
+the compilation cache, keyed by the function, its static arguments, the
+structure, shapes and dtypes of its inputs, the package's sources, JAX's
+version and the JAX settings that change tracing. A process that finds the
+program calls it without running the Python function; the compiled
+executable then comes from the compilation cache as before.
+
+Calls inside another trace (a caller's `jax.jit` or `vmap`), calls while the
+compilation cache is off (``KCTSS_CACHE=0``) or the programs folder is
+(``KCTSS_PROGRAMS=0``: the test suite does this, so its compiled programs
+are those of `jax.jit`), and programs that cannot be exported run through
+`jax.jit` as usual. The stored and the traced program are
+the same computation: results are identical bit for bit (tests compare them).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import pickle
+import logging
+import threading
+import weakref
+
+import jax
+from jax import export as jax_export
+
+from kctss_jax import durable
+
+FOLDER = "programs"
+_OFF = ("0", "off", "false", "no")
+SUFFIX = ".jaxprog"
+_FORMAT = b"kctss-program-1\n"
+# The folder is trimmed (oldest first) beyond this size.
+_MAX_BYTES = 1 * 2**30
+# JAX settings that change what a Python function traces to.
+_TRACE_FLAGS = ("jax_enable_x64", "jax_default_prng_impl",
+                "jax_threefry_partitionable", "jax_default_matmul_precision",
+                "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion")
+_LOG = logging.getLogger(__name__)
+_ALL = weakref.WeakSet()  # every StoredFunction, for `forget`
+_counts = {"traced": 0, "loaded": 0}
+_counts_lock = threading.Lock()
+
+
+def folder() -> str | None:
+  """The programs folder, or None while it or the compilation cache is off."""
+  if os.environ.get("KCTSS_PROGRAMS", "1").strip().lower() in _OFF:
+    return None
+  xla_dir = jax.config.jax_compilation_cache_dir
+  return os.path.join(xla_dir, FOLDER) if xla_dir else None
+
+
+@functools.lru_cache(maxsize=1)
+def _sources_digest() -> str:
+  """sha256 of every source file of the package (any edit makes new keys)."""
+  root = os.path.dirname(os.path.abspath(__file__))
+  digest = hashlib.sha256()
+  for base, dirs, files in os.walk(root):
+    dirs.sort()
+    for name in sorted(files):
+      if name.endswith(".py"):
+        path = os.path.join(base, name)
+        digest.update(os.path.relpath(path, root).encode())
+        with open(path, "rb") as f:
+          digest.update(f.read())
+  return digest.hexdigest()
+
+
+def _environment() -> str:
+  """JAX's version, the backend, its device count and the tracing settings."""
+  flags = [f"{name}={getattr(jax.config, name, None)!r}" for name in _TRACE_FLAGS]
+  return "|".join([jax.__version__, jax.lib.__version__, jax.default_backend(),
+                   f"devices={jax.device_count()}", *flags])
+
+
+def _aval_text(leaf) -> str:
+  aval = jax.typeof(leaf)
+  return f"{aval.dtype}{list(aval.shape)}{'w' if getattr(aval, 'weak_type', False) else ''}"
+
+
+def counts() -> dict:
+  """Programs traced (and stored) and programs loaded from disk so far."""
+  with _counts_lock:
+    return dict(_counts)
+
+
+def _count(kind: str) -> None:
+  with _counts_lock:
+    _counts[kind] += 1
+
+
+class StoredFunction:
+  """`jax.jit(fun)` whose lowered programs are kept on disk (see module doc)."""
+
+  def __init__(self, fun, static_argnames=()):
+    functools.update_wrapper(self, fun)
+    self._fun = fun
+    self._static = tuple(static_argnames)
+    self._jitted = jax.jit(fun, static_argnames=self._static)
+    self._name = f"{fun.__module__}.{fun.__qualname__}"
+    self._signature = inspect.signature(fun)
+    kinds = {p.kind for p in self._signature.parameters.values()}
+    if kinds & {inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD,
+                inspect.Parameter.POSITIONAL_ONLY}:
+      raise TypeError(f"stored_jit needs named parameters: {self._name}")
+    self._runners = {}   # memory key -> (jitted exported call, output treedef)
+    self._lock = threading.Lock()
+    self._key_locks = {}
+    _ALL.add(self)
+
+  def __call__(self, *args, **kwargs):
+    place = folder()
+    if place is None:
+      return self._jitted(*args, **kwargs)
+    bound = self._signature.bind(*args, **kwargs)
+    bound.apply_defaults()
+    static = tuple((n, bound.arguments[n]) for n in self._static)
+    dynamic = {n: v for n, v in bound.arguments.items() if n not in self._static}
+    leaves, in_tree = jax.tree_util.tree_flatten(dynamic)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+      return self._jitted(*args, **kwargs)
+    try:
+      mem_key = (in_tree, tuple(_aval_text(x) for x in leaves), repr(static))
+    except TypeError:  # a leaf JAX cannot type: let jit report it
+      return self._jitted(*args, **kwargs)
+    runner = self._runners.get(mem_key)
+    if runner is None:
+      runner = self._runner(place, mem_key, leaves, in_tree, static)
+    if runner is False:
+      return self._jitted(*args, **kwargs)
+    call, out_tree = runner
+    return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+
+  def _runner(self, place, mem_key, leaves, in_tree, static):
+    with self._lock:
+      lock = self._key_locks.setdefault(mem_key, threading.Lock())
+    with lock:
+      if mem_key in self._runners:
+        return self._runners[mem_key]
+      text = "\n".join([_FORMAT.decode(), _sources_digest(), _environment(),
+                        self._name, str(mem_key[0]), " ".join(mem_key[1]),
+                        mem_key[2]])
+      path = os.path.join(place, hashlib.sha256(text.encode()).hexdigest()
+                          + SUFFIX)
+      runner = _load(path)
+      if runner is not None:
+        _LOG.debug("Loaded stored program %s for jit", self.__name__)
+      else:
+        runner = self._export(path, leaves, in_tree, dict(static))
+      self._runners[mem_key] = runner
+      return runner
+
+  def _export(self, path, leaves, in_tree, static):
+    """Traces the program once, stores it, and returns its runner (or False)."""
+    out_trees = []
+
+    def flat(*flat_leaves):
+      named = jax.tree_util.tree_unflatten(in_tree, flat_leaves)
+      out = self._fun(**named, **static)
+      out_leaves, out_tree = jax.tree_util.tree_flatten(out)
+      out_trees.append(out_tree)
+      return out_leaves
+
+    flat.__name__ = getattr(self._fun, "__name__", "stored")
+    flat.__qualname__ = getattr(self._fun, "__qualname__", flat.__name__)
+    specs = [jax.ShapeDtypeStruct(jax.typeof(x).shape, jax.typeof(x).dtype,
+                                  weak_type=getattr(jax.typeof(x), "weak_type", False))
+             for x in leaves]
+    try:
+      exported = jax_export.export(jax.jit(flat, keep_unused=True))(*specs)
+      blob = exported.serialize()
+      tree_blob = pickle.dumps(out_trees[-1])
+    except Exception:  # noqa: BLE001 (callbacks, unpicklable trees: plain jit)
+      return False
+    _count("traced")
+    try:
+      os.makedirs(os.path.dirname(path), exist_ok=True)
+      durable.atomic_write(path, _FORMAT + len(tree_blob).to_bytes(8, "little")
+                           + tree_blob + bytes(blob))
+      _trim(os.path.dirname(path))
+    except OSError:  # an unwritable cache: the program still runs
+      pass
+    return jax.jit(exported.call), out_trees[-1]
+
+
+def forget() -> None:
+  """Drops the programs held in memory (the next call reads the folder again)."""
+  for stored in list(_ALL):
+    with stored._lock:  # pylint: disable=protected-access
+      stored._runners.clear()  # pylint: disable=protected-access
+
+
+def _load(path: str):
+  """The runner stored at ``path``, or None when it is missing or unreadable."""
+  try:
+    with open(path, "rb") as f:
+      data = f.read()
+  except OSError:
+    return None
+  try:
+    if not data.startswith(_FORMAT):
+      raise ValueError("not a stored program")
+    start = len(_FORMAT)
+    size = int.from_bytes(data[start:start + 8], "little")
+    out_tree = pickle.loads(data[start + 8:start + 8 + size])
+    exported = jax_export.deserialize(bytearray(data[start + 8 + size:]))
+  except Exception:  # noqa: BLE001 (a damaged entry is traced again)
+    try:
+      os.remove(path)
+    except OSError:
+      pass
+    return None
+  _count("loaded")
+  return jax.jit(exported.call), out_tree
+
+
+def _trim(place: str) -> None:
+  """Removes the oldest stored programs beyond `_MAX_BYTES`."""
+  entries = []
+  for name in os.listdir(place):
+    if name.endswith(SUFFIX):
+      path = os.path.join(place, name)
+      try:
+        st = os.stat(path)
+      except OSError:
+        continue
+      entries.append((st.st_mtime, st.st_size, path))
+  total = sum(size for _, size, _ in entries)
+  for _, size, path in sorted(entries):
+    if total <= _MAX_BYTES:
+      break
+    try:
+      os.remove(path)
+      total -= size
+    except OSError:
+      pass
+
+
+def stored_jit(fun=None, *, static_argnames=()):
+  """Like `jax.jit`, with the lowered program kept on disk across processes.
+
+  Usable as ``@stored_jit`` or ``@functools.partial(stored_jit,
+  static_argnames=...)``. Static arguments must have a stable ``repr`` (the
+  planner's frozen dataclasses, ints, strings, tuples).
+  """
+  if fun is None:
+    return functools.partial(stored_jit, static_argnames=static_argnames)
+  if isinstance(static_argnames, str):
+    static_argnames = (static_argnames,)
+  return StoredFunction(fun, static_argnames)
+
+
+__all__ = ["StoredFunction", "counts", "folder", "forget", "stored_jit"]

@@ -1,0 +1,126 @@
+"""Traced programs kept on disk: the same results, loaded instead of traced."""
+import os
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import count_traces
+import kctss_jax
+from kctss_jax import programs
+from kctss_jax import scenario as scenario_lib
+from kctss_jax.types import PlannerConfig
+
+
+@chex.dataclass
+class _Pair:
+  x: chex.Array  # (n,) float32
+  key: chex.Array  # () PRNG key
+
+
+def _noisy_sum(pair, scale, *, power):
+  noise = jax.random.uniform(pair.key, pair.x.shape)
+  return _Pair(x=jnp.cumsum(pair.x ** power) * scale + noise,
+               key=jax.random.split(pair.key)[0])
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+  monkeypatch.setattr(programs, "folder", lambda: str(tmp_path))
+  programs.forget()
+  yield tmp_path
+  programs.forget()
+
+
+def _leaves(tree):
+  return [np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+                     else x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def _same(a, b):
+  la, lb = _leaves(a), _leaves(b)
+  return len(la) == len(lb) and all(
+      x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+      for x, y in zip(la, lb))
+
+
+def test_stored_equals_jit_and_loads_without_tracing(folder):
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.linspace(0.0, 3.0, 7), key=jax.random.key(4))
+  plain = jax.jit(_noisy_sum, static_argnames="power")(pair, 2.0, power=3)
+  before = programs.counts()
+  first = stored(pair, 2.0, power=3)
+  assert _same(first, plain)
+  assert programs.counts()["traced"] == before["traced"] + 1
+  assert len([n for n in os.listdir(folder) if n.endswith(programs.SUFFIX)]) == 1
+  programs.forget()
+  with count_traces() as traces:
+    again = stored(pair, 2.0, power=3)
+  assert _same(again, plain)
+  assert programs.counts()["loaded"] == before["loaded"] + 1
+  assert programs.counts()["traced"] == before["traced"] + 1
+  # Counted as a program of the function, loaded, not traced.
+  assert traces["_noisy_sum"] == 1
+
+
+def test_new_shapes_statics_and_dtypes_make_new_programs(folder):
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.ones(5), key=jax.random.key(0))
+  stored(pair, 1.0, power=2)
+  stored(pair, 1.0, power=3)
+  stored(_Pair(x=jnp.ones(6), key=jax.random.key(0)), 1.0, power=2)
+  stored(pair, jnp.float32(1.0), power=2)  # a strong float32, not a weak one
+  names = [n for n in os.listdir(folder) if n.endswith(programs.SUFFIX)]
+  assert len(names) == 4
+  out = stored(pair, 1.0, power=3)
+  assert _same(out, jax.jit(_noisy_sum, static_argnames="power")(pair, 1.0, power=3))
+
+
+def test_inside_a_trace_and_with_the_cache_off_it_is_plain_jit(folder, monkeypatch):
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.arange(4.0), key=jax.random.key(1))
+  outer = jax.jit(lambda p: stored(p, 3.0, power=1).x)(pair)
+  np.testing.assert_array_equal(outer, _noisy_sum(pair, 3.0, power=1).x)
+  assert not os.listdir(folder)
+  monkeypatch.setattr(programs, "folder", lambda: None)
+  off = stored(pair, 3.0, power=1)
+  assert _same(off, jax.jit(_noisy_sum, static_argnames="power")(pair, 3.0, power=1))
+  assert not os.listdir(folder)
+
+
+def test_a_damaged_program_is_traced_again(folder):
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.ones(3), key=jax.random.key(2))
+  want = stored(pair, 1.5, power=2)
+  (path,) = [folder / n for n in os.listdir(folder)]
+  path.write_bytes(path.read_bytes()[:40])
+  programs.forget()
+  traced = programs.counts()["traced"]
+  assert _same(stored(pair, 1.5, power=2), want)
+  assert programs.counts()["traced"] == traced + 1
+  assert path.stat().st_size > 40
+
+
+def test_named_parameters_only():
+  with pytest.raises(TypeError, match="named parameters"):
+    programs.stored_jit(lambda *xs: xs[0])
+
+
+def test_planner_identical_traced_stored_and_loaded(folder, monkeypatch):
+  rng = np.random.default_rng(5)
+  batch = kctss_jax.stack([scenario_lib.random_scenario(
+      rng, height=12, width=12, num_agents=3, num_obstacles=1) for _ in range(2)])
+  config = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=4, population=2, children=2),
+                         max_waypoints=32)
+  run = lambda: kctss_jax.plan_batch(batch, jax.random.key(7), config)
+  monkeypatch.setattr(programs, "folder", lambda: None)
+  plain = run()
+  monkeypatch.setattr(programs, "folder", lambda: str(folder))
+  stored = run()
+  programs.forget()
+  loaded_before = programs.counts()["loaded"]
+  loaded = run()
+  assert programs.counts()["loaded"] > loaded_before
+  assert _same(plain, stored) and _same(plain, loaded)
