@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from kctss_jax import buckets, counter_rng
 from kctss_jax.ordered import ordered_sum
-from kctss_jax.routing import construct, links, moves, order, validate
+from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
 
 
@@ -39,15 +39,8 @@ def _better(m1, t1, m2, t2):
   return (m1 < m2) | ((m1 == m2) & (t1 < t2))
 
 
-def _search(dist, speed, amask, pmask, nbr, routes, config, live):
-  """One round of inter-route moves on one instance's routes (K, R)."""
-  k, r = routes.shape
-  v = dist.shape[0]
-  succ, pred, owner = links.to_links(routes, v)
-  length = links.lengths(dist, routes, config.objective)
-  count = jnp.where(live, config.moves_per_point * jnp.sum(pmask), 0)
-  count = count.astype(jnp.int32)
-
+def _descend(dist, speed, amask, pmask, nbr, state, config, count):
+  """Inter-route moves from ``state`` until none helps or ``count`` steps."""
   def cond(carry):
     i, took, _ = carry
     return (i < count) & took
@@ -58,10 +51,41 @@ def _search(dist, speed, amask, pmask, nbr, routes, config, live):
                              config.objective, config.candidates)
     return i + 1, took, state
 
-  # A step that takes no move leaves the state as it is, so the round ends.
-  _, _, (succ, _, _, _) = jax.lax.while_loop(
-      cond, body, (jnp.int32(0), jnp.bool_(True), (succ, pred, owner, length)))
-  return links.from_links(succ, k, r)
+  # A step that takes no move leaves the state as it is, so the descent ends.
+  _, _, state = jax.lax.while_loop(
+      cond, body, (jnp.int32(0), jnp.bool_(True), state))
+  return state
+
+
+def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
+  """One round on one instance's routes (K, R): moves, then perturbations.
+
+  The moves descend from ``routes``; each of ``config.perturb``
+  perturbations then ruins and recreates the team (`ruin.perturb`) and
+  descends again, kept where the team's (makespan, total time) is no worse.
+  """
+  k, r = routes.shape
+  v = dist.shape[0]
+  succ, pred, owner = links.to_links(routes, v)
+  length = links.lengths(dist, routes, config.objective)
+  count = jnp.where(live, config.moves_per_point * jnp.sum(pmask), 0)
+  count = count.astype(jnp.int32)
+  state = _descend(dist, speed, amask, pmask, nbr,
+                   (succ, pred, owner, length), config, count)
+  kick_count = jnp.where(live, config.moves_per_point * config.ruin_size, 0)
+
+  def kick(i, state):
+    trial = ruin.perturb(dist, speed, amask, pmask, state, seed, i,
+                         config.objective, config.ruin_size)
+    trial = _descend(dist, speed, amask, pmask, nbr, trial, config,
+                     kick_count.astype(jnp.int32))
+    m_new, t_new = _score(trial[3], speed, amask)
+    m_old, t_old = _score(state[3], speed, amask)
+    keep = live & ~_better(m_old, t_old, m_new, t_new)
+    return tuple(jnp.where(keep, a, b) for a, b in zip(trial, state))
+
+  state = jax.lax.fori_loop(0, config.perturb, kick, state)
+  return links.from_links(state[0], k, r)
 
 
 def _keys(keys: jax.Array, restarts: int, k: int, rnd) -> jax.Array:
@@ -119,12 +143,22 @@ def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
   return inst, nbr, routes
 
 
+def _seeds(keys: jax.Array, restarts: int, rnd) -> jax.Array:
+  """(B, S, 2) uint32 perturbation seeds of round ``rnd`` of every restart."""
+  def per(key):
+    return jax.vmap(lambda s: counter_rng.seed_of(jax.random.fold_in(
+        jax.random.fold_in(jax.random.fold_in(key, s), rnd + 1), 7919)))(
+            jnp.arange(restarts))
+  return jax.vmap(per)(keys)
+
+
 @functools.partial(jax.jit, static_argnames=("config",))
-def _move(dist, speed, amask, pmask, nbr, routes, config):
-  """One round of inter-route moves on every restart: (B, S, K, N)."""
-  search = jax.vmap(jax.vmap(_search, in_axes=(None,) * 5 + (0, None, None)),
-                    in_axes=(0,) * 6 + (None, None))
-  return search(dist, speed, amask, pmask, nbr, routes, config, True)
+def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config):
+  """One round of inter-route moves and perturbations on every restart: (B, S, K, N)."""
+  seeds = _seeds(keys, routes.shape[1], rnd)
+  search = jax.vmap(jax.vmap(_search, in_axes=(None,) * 5 + (0, 0, None, None)),
+                    in_axes=(0,) * 7 + (None, None))
+  return search(dist, speed, amask, pmask, nbr, routes, seeds, config, True)
 
 
 @functools.partial(jax.jit, static_argnames=("config", "cap", "full"))
@@ -182,7 +216,7 @@ def _teams(inst, nbr, routes, keys, config):
   start, start_len = ordered, length
   moved = ordered
   for rnd in range(1, config.rounds + 1):
-    moved = _move(dist, speed, amask, pmask, nbr, moved, config)
+    moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config)
     moved, moved_len = _order(dist, moved, keys, rnd, config,
                               _capacity(moved, config), False)
     best, best_len = _keep(moved, moved_len, best, best_len, speed, amask)

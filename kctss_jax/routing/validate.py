@@ -16,11 +16,12 @@ def check_config(config) -> None:
   """Refuses settings the solver cannot run."""
   if config.objective not in ("path", "cycle"):
     fail("config.objective", f"must be 'path' or 'cycle', got {config.objective!r}")
-  for name in ("restarts", "candidates", "neighbours", "improve_steps"):
+  for name in ("restarts", "candidates", "neighbours", "improve_steps",
+               "ruin_size"):
     value = getattr(config, name)
     if not isinstance(value, int) or value < 1:
       fail(f"config.{name}", f"must be an int >= 1, got {value!r}")
-  for name in ("kmeans_iters", "moves_per_point", "rounds"):
+  for name in ("kmeans_iters", "moves_per_point", "rounds", "perturb"):
     value = getattr(config, name)
     if not isinstance(value, int) or value < 0:
       fail(f"config.{name}", f"must be an int >= 0, got {value!r}")

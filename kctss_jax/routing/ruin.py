@@ -1,0 +1,138 @@
+"""Ruin and recreate on linked-list routes: a perturbation of the team.
+
+Ruin: a random valid point (the seed) and its ``size - 1`` nearest valid
+points leave their routes. Recreate: they go back one by one, nearest to the
+seed first, each at the place (after any start or any assigned point of any
+valid agent) that gives the smallest team finishing time, then the smallest
+added time. Shapes are fixed (``size`` removals, masked where an instance has
+fewer points); one perturbation costs O(size * V).
+
+The state is the one of `moves.step`: (succ, pred, owner, length), with
+``(V,) int32`` links and owners (-1: none) and ``(K,) float32`` lengths.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from kctss_jax import counter_rng
+
+_INF = jnp.inf
+
+
+def _hop(dist, objective: str, x, y, b):
+  """Length from x to its successor y (-1: x ends route b)."""
+  end = dist[x, b] if objective == "cycle" else jnp.zeros_like(dist[x, b])
+  return jnp.where(y >= 0, dist[x, jnp.maximum(y, 0)], end)
+
+
+def cluster(dist: jax.Array, pmask: jax.Array, seed: jax.Array,
+            counter: jax.Array, size: int):
+  """The points a ruin removes: a random valid point and its nearest ones.
+
+  Args:
+    dist: (V, V) travel, starts first.
+    pmask: (N,) bool valid points (valid points first, as compacted).
+    seed: (2,) uint32.
+    counter: () int32, one draw per value.
+    size: static number of points removed.
+
+  Returns:
+    nodes (size,) int32 node indices, nearest to the seed first, and
+    valid (size,) bool (False past the instance's own point count).
+  """
+  n = pmask.shape[0]
+  k = dist.shape[0] - n
+  count = jnp.sum(pmask).astype(jnp.int32)
+  u = counter_rng.uniform(seed, counter)
+  first = jnp.minimum((u * count).astype(jnp.int32), jnp.maximum(count - 1, 0))
+  row = jnp.where(pmask, -dist[k + first, k:], -_INF)
+  # The seed itself first, even where another point lies at distance 0.
+  row = row.at[first].set(jnp.where(count > 0, _INF, -_INF))
+  score, pick = jax.lax.top_k(row, min(size, n))
+  return (k + pick).astype(jnp.int32), score > -_INF
+
+
+def _remove(dist, objective, state, p, when):
+  """The state with node p out of its route (when ``when``)."""
+  succ, pred, owner, length = state
+  drop = succ.shape[0]
+  u, w, a = pred[p], succ[p], owner[p]
+  u_safe, a_safe = jnp.maximum(u, 0), jnp.maximum(a, 0)
+  saved = (dist[u_safe, p] + _hop(dist, objective, p, w, a_safe)
+           - _hop(dist, objective, u_safe, w, a_safe))
+  on = when & (a >= 0)
+  at = lambda i, cond: jnp.where(on & cond, i, drop)
+  succ = succ.at[at(u_safe, True)].set(w, mode="drop")
+  pred = pred.at[at(jnp.maximum(w, 0), w >= 0)].set(u, mode="drop")
+  succ = succ.at[at(p, True)].set(-1, mode="drop")
+  pred = pred.at[at(p, True)].set(-1, mode="drop")
+  owner = owner.at[at(p, True)].set(-1, mode="drop")
+  length = length.at[jnp.where(on, a_safe, length.shape[0])].add(
+      -saved, mode="drop")
+  return succ, pred, owner, length, on
+
+
+def _insert(dist, speed, amask, objective, state, p, when):
+  """The state with node p inserted at its best place (when ``when``)."""
+  succ, pred, owner, length = state
+  v, k = succ.shape[0], amask.shape[0]
+  c = jnp.arange(v)
+  b = owner
+  b_safe = jnp.maximum(b, 0)
+  ok = (b >= 0) & amask[b_safe] & (c != p)
+  x = succ
+  ins = (dist[c, p] + _hop(dist, objective, p, x, b_safe)
+         - _hop(dist, objective, c, x, b_safe))
+  time = jnp.where(amask, length / speed, 0.0)
+  rest = jnp.max(time)
+  t_new = (length[b_safe] + ins) / speed[b_safe]
+  span = jnp.where(ok, jnp.maximum(t_new, rest), _INF)
+  added = jnp.where(ok, ins / speed[b_safe], _INF)
+  low = jnp.min(span)
+  tol = 1e-6 * jnp.abs(low) + 1e-12
+  added = jnp.where(span <= low + tol, added, _INF)
+  best = jnp.min(added)
+  cr = jnp.min(jnp.where(added == best, c, v))
+  on = when & (cr < v)
+  cr = jnp.minimum(cr, v - 1)
+  br, xr = b_safe[cr], x[cr]
+  at = lambda i, cond: jnp.where(on & cond, i, v)
+  succ = succ.at[at(cr, True)].set(p, mode="drop")
+  succ = succ.at[at(p, True)].set(xr, mode="drop")
+  pred = pred.at[at(p, True)].set(cr, mode="drop")
+  pred = pred.at[at(jnp.maximum(xr, 0), xr >= 0)].set(p, mode="drop")
+  owner = owner.at[at(p, True)].set(br, mode="drop")
+  length = length.at[jnp.where(on, br, k)].add(ins[cr], mode="drop")
+  return succ, pred, owner, length
+
+
+def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
+            size: int):
+  """One ruin and recreate of the team's routes.
+
+  Args:
+    dist: (V, V) travel; speed: (K,) m/s; amask: (K,) bool; pmask: (N,) bool.
+    state: (succ, pred, owner, length) as in `moves.step`.
+    seed: (2,) uint32; counter: () int32 (one ruin per value).
+    objective: "path" or "cycle".
+    size: static number of points removed and reinserted.
+
+  Returns:
+    The state after the perturbation: every removed point is back in a
+    valid agent's route (the removals of points no agent held are skipped).
+  """
+  nodes, valid = cluster(dist, pmask, seed, counter, size)
+
+  def out(i, carry):
+    st, took = carry
+    *st, on = _remove(dist, objective, st, nodes[i], valid[i])
+    return tuple(st), took.at[i].set(on)
+
+  state, took = jax.lax.fori_loop(
+      0, nodes.shape[0], out, (state, jnp.zeros(nodes.shape, bool)))
+
+  def back(i, st):
+    return _insert(dist, speed, amask, objective, st, nodes[i], took[i])
+
+  return jax.lax.fori_loop(0, nodes.shape[0], back, state)
