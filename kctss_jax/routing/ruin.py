@@ -108,7 +108,7 @@ def _insert(dist, speed, amask, objective, state, p, when):
 
 
 def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
-            size: int):
+            size: int, active=True):
   """One ruin and recreate of the team's routes.
 
   Args:
@@ -117,12 +117,14 @@ def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
     seed: (2,) uint32; counter: () int32 (one ruin per value).
     objective: "path" or "cycle".
     size: static number of points removed and reinserted.
+    active: () bool; False leaves the state as it is.
 
   Returns:
     The state after the perturbation: every removed point is back in a
     valid agent's route (the removals of points no agent held are skipped).
   """
   nodes, valid = cluster(dist, pmask, seed, counter, size)
+  valid = valid & active
 
   def out(i, carry):
     st, took = carry

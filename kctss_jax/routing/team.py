@@ -70,21 +70,23 @@ def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
   length = links.lengths(dist, routes, config.objective)
   count = jnp.where(live, config.moves_per_point * jnp.sum(pmask), 0)
   count = count.astype(jnp.int32)
-  state = _descend(dist, speed, amask, pmask, nbr,
-                   (succ, pred, owner, length), config, count)
   kick_count = jnp.where(live, config.moves_per_point * config.ruin_size, 0)
 
+  # Iteration 0 only descends (and is always kept: the moves never raise the
+  # makespan); iteration i > 0 perturbs first. One loop, so the moves
+  # compile once.
   def kick(i, state):
     trial = ruin.perturb(dist, speed, amask, pmask, state, seed, i,
-                         config.objective, config.ruin_size)
+                         config.objective, config.ruin_size, i > 0)
     trial = _descend(dist, speed, amask, pmask, nbr, trial, config,
-                     kick_count.astype(jnp.int32))
+                     jnp.where(i > 0, kick_count, count).astype(jnp.int32))
     m_new, t_new = _score(trial[3], speed, amask)
     m_old, t_old = _score(state[3], speed, amask)
-    keep = live & ~_better(m_old, t_old, m_new, t_new)
+    keep = (i == 0) | (live & ~_better(m_old, t_old, m_new, t_new))
     return tuple(jnp.where(keep, a, b) for a, b in zip(trial, state))
 
-  state = jax.lax.fori_loop(0, config.perturb, kick, state)
+  state = (succ, pred, owner, length)
+  state = jax.lax.fori_loop(0, config.perturb + 1, kick, state)
   return links.from_links(state[0], k, r)
 
 
