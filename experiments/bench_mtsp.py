@@ -223,6 +223,7 @@ def main(argv=None):
   parser.add_argument("--neighbours", type=int, default=None)
   parser.add_argument("--perturb", type=int, default=None)
   parser.add_argument("--ruin-size", type=int, default=None)
+  parser.add_argument("--perturb-moves", type=int, default=None)
   parser.add_argument("--pad-agents", action="store_true",
                       help="one call for all instances, agents padded with "
                       "agent_mask (default: one call per number of salesmen)")
@@ -234,7 +235,7 @@ def main(argv=None):
 
   overrides = {name: getattr(args, name) for name in
                ("restarts", "rounds", "moves_per_point", "candidates",
-                "neighbours", "perturb", "ruin_size") if getattr(args, name) is not None}
+                "neighbours", "perturb", "ruin_size", "perturb_moves") if getattr(args, name) is not None}
   config = dataclasses.replace(routing.RoutingConfig(objective="cycle"),
                                **overrides)
   instances = load_instances(args.data, None if args.all else 7)
@@ -246,7 +247,8 @@ def main(argv=None):
   print(f"config: restarts={config.restarts} rounds={config.rounds} "
         f"moves_per_point={config.moves_per_point} "
         f"candidates={config.candidates} neighbours={config.neighbours} "
-        f"perturb={config.perturb} ruin_size={config.ruin_size}")
+        f"perturb={config.perturb} ruin_size={config.ruin_size} "
+        f"perturb_moves={config.perturb_moves}")
   calls = 1 if args.pad_agents else len({i.salesmen for i in instances})
   print(f"{calls} batched call(s): {batch} rows ({len(instances)} instances x "
         f"{args.seeds} keys), compile {compile_s:.1f} s, warm {run_s:.2f} s "

@@ -9,7 +9,7 @@ from kctss_jax import routing
 from kctss_jax.types import TSPConfig
 
 # Tiny effort: cheap to compile and run, still every stage (k-means start,
-# moves, re-ordering, restarts).
+# moves, ruin and recreate, re-ordering, restarts).
 _TSP = TSPConfig(population=3, children=2, steps=0, steps_per_node=4,
                  moves_per_round=4, kick_span=3, chunk=16)
 
@@ -17,7 +17,8 @@ _TSP = TSPConfig(population=3, children=2, steps=0, steps_per_node=4,
 def _config(objective="path", rounds=2):
   return routing.RoutingConfig(objective=objective, restarts=2, kmeans_iters=3,
                                rounds=rounds, moves_per_point=2, candidates=4,
-                               neighbours=4, tsp=_TSP)
+                               neighbours=4, perturb=2, ruin_size=3,
+                               perturb_moves=2, tsp=_TSP)
 
 
 def team(rng, batch, n, k, shared=False):

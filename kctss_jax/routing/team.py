@@ -62,7 +62,8 @@ def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
 
   The moves descend from ``routes``; each of ``config.perturb``
   perturbations then ruins and recreates the team (`ruin.perturb`) and
-  descends again, kept where the team's (makespan, total time) is no worse.
+  descends again (at most ``config.perturb_moves`` moves), kept where the
+  team's (makespan, total time) is no worse.
   """
   k, r = routes.shape
   v = dist.shape[0]
@@ -70,7 +71,7 @@ def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
   length = links.lengths(dist, routes, config.objective)
   count = jnp.where(live, config.moves_per_point * jnp.sum(pmask), 0)
   count = count.astype(jnp.int32)
-  kick_count = jnp.where(live, config.moves_per_point * config.ruin_size, 0)
+  kick_count = jnp.where(live, config.perturb_moves, 0)
 
   # Iteration 0 only descends (and is always kept: the moves never raise the
   # makespan); iteration i > 0 perturbs first. One loop, so the moves

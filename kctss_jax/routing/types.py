@@ -43,9 +43,10 @@ class RoutingConfig:
     perturb: ruin-and-recreate perturbations per round (`ruin.perturb`):
       each removes ``ruin_size`` nearby points, reinserts them where the
       team finishes earliest, runs the moves again (at most
-      ``moves_per_point * ruin_size`` steps) and is kept where the team's
-      (makespan, total time) is no worse. 0: none.
+      ``perturb_moves`` moves) and is kept where the team's (makespan,
+      total time) is no worse. 0: none.
     ruin_size: points removed and reinserted by one perturbation.
+    perturb_moves: most inter-route moves after a perturbation.
     tsp_capacity: longest route (points) that is re-ordered; longer routes
       keep the order the moves gave them. None: up to 511 points (the TSP's
       512 nodes). Each round orders at the longest route's size, rounded up
@@ -64,6 +65,7 @@ class RoutingConfig:
   improve_steps: int = 8
   perturb: int = 0
   ruin_size: int = 10
+  perturb_moves: int = 5
   ga_start: bool = False
   tsp_capacity: int | None = None
   tsp: tsp.TSPConfig = dataclasses.field(default_factory=_route_tsp)

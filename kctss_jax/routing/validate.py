@@ -21,7 +21,8 @@ def check_config(config) -> None:
     value = getattr(config, name)
     if not isinstance(value, int) or value < 1:
       fail(f"config.{name}", f"must be an int >= 1, got {value!r}")
-  for name in ("kmeans_iters", "moves_per_point", "rounds", "perturb"):
+  for name in ("kmeans_iters", "moves_per_point", "rounds", "perturb",
+               "perturb_moves"):
     value = getattr(config, name)
     if not isinstance(value, int) or value < 0:
       fail(f"config.{name}", f"must be an int >= 0, got {value!r}")
