@@ -323,9 +323,10 @@ def solve(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
 
   Minimises the team's finishing time (the largest route time), then the
   total time. A start from a competency-weighted k-means with every route
-  ordered by `tsp.solve` is improved by inter-route moves on the slowest
-  route (relocations and swaps priced with each agent's speed) and
-  re-ordering; the best of ``config.restarts`` starts is kept. Compiled once
+  ordered by `tsp.improve` is improved by inter-route moves on the slowest
+  route (relocations and swaps priced with each agent's speed), ruin and
+  recreate perturbations (kept where the team is no worse) and re-ordering;
+  the best of ``config.restarts`` starts is kept. Compiled once
   per shape (``config`` static).
 
   Args:

@@ -56,14 +56,14 @@ class RoutingConfig:
       fixed, so padding never changes them.
   """
   objective: Literal["path", "cycle"] = "path"
-  restarts: int = 4
+  restarts: int = 2
   kmeans_iters: int = 12
   rounds: int = 3
   moves_per_point: int = 2
   candidates: int = 16
   neighbours: int = 10
   improve_steps: int = 8
-  perturb: int = 0
+  perturb: int = 10
   ruin_size: int = 10
   perturb_moves: int = 5
   ga_start: bool = False
