@@ -137,11 +137,14 @@ def test_padded_routes_match_numpy_reference(seed, shared):
   rng = np.random.default_rng(seed)
   pts, starts, speed = team(rng, 3, 8, 2, shared)
   big_p, big_s, big_v, pm, am, _, _ = _padded(pts, starts, speed, rng, 3, 1)
-  out = routing.solve(big_p, big_s, big_v, jax.random.key(seed % 1000),
-                      point_mask=pm, agent_mask=am, config=_config())
+  out, start = routing.solve_with_start(
+      big_p, big_s, big_v, jax.random.key(seed % 1000), point_mask=pm,
+      agent_mask=am, config=_config())
   travel = travel_matrix(np.nan_to_num(big_p), np.nan_to_num(big_s))
   for b in range(3):
     check_routes(out, b, pm[b], am[b], travel[b], big_v[b], "path")
+  # Moves and perturbations never leave the team slower than its start.
+  assert (np.asarray(out.makespan_s) <= np.asarray(start.makespan_s)).all()
 
 
 def test_cycle_counts_the_return_leg_and_uses_travel_m():

@@ -3,6 +3,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from kctss_jax.routing import links, ruin
 
@@ -114,3 +116,40 @@ def test_perturb_skips_invalid_points_and_inactive_calls():
                       "path", 5, False)
   for x, y in zip(same, state):
     np.testing.assert_array_equal(x, y)
+
+
+_K, _N = 3, 10
+
+
+@jax.jit
+def _perturb_random(dist, speed, table, pmask, seed, counter):
+  succ, pred, owner = links.to_links(table, _K + _N)
+  length = links.lengths(dist, table, "cycle")
+  out = ruin.perturb(dist, speed, jnp.ones(_K, bool), pmask,
+                     (succ, pred, owner, length), seed, counter, "cycle", 4)
+  return links.from_links(out[0], _K, _N), out[3]
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), valid=st.integers(1, _N))
+def test_perturb_keeps_every_point_once_and_lengths_exact(seed, valid):
+  rng = np.random.default_rng(seed)
+  xy = rng.random((_K + _N, 2)) * 100
+  dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1).astype(np.float32)
+  speed = rng.uniform(0.5, 2.0, _K).astype(np.float32)
+  assign = rng.integers(0, _K, valid)
+  table = np.full((_K, _N), -1, np.int32)
+  for a in range(_K):
+    r = rng.permutation(np.flatnonzero(assign == a))
+    table[a, :len(r)] = r
+  pmask = np.arange(_N) < valid
+  routes, length = _perturb_random(
+      dist, speed, table, pmask, jnp.array([seed % 997, 5], jnp.uint32),
+      jnp.int32(seed % 13))
+  routes = np.asarray(routes)
+  assert sorted(routes[routes >= 0].tolist()) == list(range(valid))
+  for a in range(_K):
+    row = routes[a][routes[a] >= 0].tolist()
+    np.testing.assert_allclose(
+        length[a], _length(dist.astype(np.float64), _K, a, row, "cycle"),
+        rtol=1e-5, atol=1e-3)
