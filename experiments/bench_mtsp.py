@@ -27,7 +27,7 @@ Usage (from the project root; PYTHONPATH=. makes the checkout's own package
 the one imported, not an installed copy):
   PYTHONPATH=. python experiments/bench_mtsp.py                  # m <= 7, defaults
   PYTHONPATH=. python experiments/bench_mtsp.py --lkh --json results/bench_mtsp.json
-  PYTHONPATH=. python experiments/bench_mtsp.py --restarts 8 --rounds 6 --moves-per-point 4
+  PYTHONPATH=. python experiments/bench_mtsp.py --restarts 4 --perturb 40   # more effort
   PYTHONPATH=. python experiments/bench_mtsp.py --all            # also m = 10
   PYTHONPATH=. python experiments/bench_mtsp.py --pad-agents     # one call, agents padded
 """
@@ -235,7 +235,8 @@ def main(argv=None):
 
   overrides = {name: getattr(args, name) for name in
                ("restarts", "rounds", "moves_per_point", "candidates",
-                "neighbours", "perturb", "ruin_size", "perturb_moves") if getattr(args, name) is not None}
+                "neighbours", "perturb", "ruin_size", "perturb_moves")
+               if getattr(args, name) is not None}
   config = dataclasses.replace(routing.RoutingConfig(objective="cycle"),
                                **overrides)
   instances = load_instances(args.data, None if args.all else 7)

@@ -1,4 +1,5 @@
-"""`solve`: the batched composition (start, moves, re-ordering, best of restarts).
+"""`solve`: the batched composition (start, moves and ruin-and-recreate
+perturbations, re-ordering, best of restarts).
 
 Each stage is one jitted call over the whole batch; between rounds the host
 reads the longest route to size the next ordering (`_capacity`).
@@ -204,7 +205,8 @@ def _teams(inst, nbr, routes, keys, config):
 
   Round 0 orders the start (`tsp.improve` from the k-means order, or
   `tsp.solve` with ``config.ga_start``); rounds 1.. move points between
-  routes, then improve every route's order with `tsp.improve`. Each round's
+  routes and perturb the team (`_search`), then improve every route's order
+  with `tsp.improve`. Each round's
   route capacity follows the longest route (`_capacity`).
 
   Returns:
