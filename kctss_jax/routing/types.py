@@ -63,7 +63,7 @@ class RoutingConfig:
   candidates: int = 16
   neighbours: int = 10
   improve_steps: int = 8
-  perturb: int = 10
+  perturb: int = 15
   ruin_size: int = 10
   perturb_moves: int = 5
   ga_start: bool = False
