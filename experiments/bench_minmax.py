@@ -12,6 +12,9 @@ Cases:
   scopp: SCoPP's cells (`scopp_makespan.load_scenario`), --keys copies with
     keys split from key 0.
   room: the shipped MovingAI room-32-32-4 map, --keys random teams of 4.
+
+  --travel neighbours all_pairs   also plans "minmax" with the all-pairs
+                                  travel matrix, in the same process
 """
 from __future__ import annotations
 
@@ -27,7 +30,7 @@ import numpy as np
 
 import common_args
 import scopp_makespan
-from kctss_jax import data, planner
+from kctss_jax import data, minmax_stage, planner
 from kctss_jax.tracing import count_traces
 from kctss_jax import scenario as scenario_lib
 from kctss_jax.types import PlannerConfig
@@ -63,26 +66,38 @@ def _timed(batch, key, config):
   return time.perf_counter() - t, plan
 
 
-def run(case: str, keys: int, repeats: int) -> dict:
-  """Plans the case with both routings; returns makespans and times."""
+def run(case: str, keys: int, repeats: int, travel=("neighbours",)) -> dict:
+  """Plans the case with both routings; returns makespans and times.
+
+  ``travel`` lists the `minmax_stage` travel methods to plan "minmax" with:
+  the first is reported as "minmax", the others as "minmax_<method>".
+  """
   batch, key = CASES[case](keys)
   out = {"case": case}
-  for routing in ("paper", "minmax"):
+  runs = [("paper", "paper", None)] + [
+      ("minmax" if i == 0 else f"minmax_{m}", "minmax", m)
+      for i, m in enumerate(travel)]
+  for name, routing, method in runs:
     config = PlannerConfig(routing=routing)
+    if method is not None:
+      minmax_stage.TRAVEL_METHOD = method
     with count_traces() as traces:
       first, plan = _timed(batch, key, config)
     warm = [_timed(batch, key, config)[0] for _ in range(repeats)]
     makespan = np.asarray(plan.makespan_s)
-    out[routing] = dict(
+    out[name] = dict(
         warm_s=statistics.median(warm), compile_s=first - statistics.median(warm),
         makespan_s=makespan.round(2).tolist(), makespan_mean_s=float(makespan.mean()),
         waf_mean=float(np.asarray(plan.waf).mean()),
         waypoints=np.asarray(plan.waypoint_mask).sum(1).tolist(),
         programs_traced=sum(traces.values()))
-    print(routing, json.dumps(out[routing]), file=sys.stderr, flush=True)
+    print(name, json.dumps(out[name]), file=sys.stderr, flush=True)
+  minmax_stage.TRAVEL_METHOD = travel[0]
   out["makespan_ratio_mean"] = float(np.mean(
       np.asarray(out["minmax"]["makespan_s"]) / np.asarray(out["paper"]["makespan_s"])))
   out["warm_time_ratio"] = out["minmax"]["warm_s"] / out["paper"]["warm_s"]
+  for m in travel[1:]:
+    out[f"warm_time_ratio_{m}"] = out[f"minmax_{m}"]["warm_s"] / out["paper"]["warm_s"]
   return out
 
 
@@ -93,9 +108,13 @@ def main(argv=None) -> None:
                       help="scenarios of the scopp and room cases")
   parser.add_argument("--repeats", type=int, default=1,
                       help="warm runs timed (the median is reported)")
+  parser.add_argument("--travel", nargs="+", default=["neighbours"],
+                      choices=minmax_stage.METHODS,
+                      help="travel methods of the minmax stage to plan with "
+                      "(the first is reported as minmax)")
   common_args.output(parser, None, "also write the result as JSON here")
   args = parser.parse_args(argv)
-  out = run(args.case, args.keys, args.repeats)
+  out = run(args.case, args.keys, args.repeats, tuple(args.travel))
   text = json.dumps(out, indent=1)
   print(text)
   if args.out:

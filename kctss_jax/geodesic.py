@@ -451,3 +451,152 @@ def travel_matrix(points_xy, mask, start_dist, free, cell_size,
   elif pivots > 0:
     dist = _pivot_closure(dist, mask, pivots)
   return jnp.where(valid, dist, 0.0)
+
+
+# ---------------------------------------------------------------------------
+# Travel matrix from near neighbours and landmarks.
+# ---------------------------------------------------------------------------
+
+
+def nearest_nodes(points_xy, mask, count: int):
+  """Each node's nearest valid other nodes by straight-line distance.
+
+  Ties go to the lower index, and masked nodes are never picked, so with the
+  valid nodes first the lists do not depend on how much padding follows.
+
+  Args:
+    points_xy: (N, 2) float32 positions (x, y) in metres.
+    mask: (N,) bool, True for real nodes.
+    count: static list length M (at most N - 1).
+
+  Returns:
+    nbr: (N, M) int32 node indices, -1 where there is none (and on masked
+      rows).
+    euclid: (N, M) float32 straight-line metres to them (inf where -1).
+  """
+  n = points_xy.shape[0]
+  count = min(count, max(n - 1, 0))
+  delta = points_xy[:, None, :] - points_xy[None, :, :]
+  d = jnp.sqrt(jnp.sum(delta * delta, axis=-1))                    # (N, N)
+  allowed = mask[:, None] & mask[None, :] & ~np.eye(n, dtype=bool)
+  neg, idx = lax.top_k(jnp.where(allowed, -d, -jnp.inf), count)
+  ok = jnp.isfinite(neg)
+  return (jnp.where(ok, idx, -1).astype(jnp.int32),
+          jnp.where(ok, -neg, jnp.inf))
+
+
+def _landmark_closure(dist, rows):
+  """min(dist[i, j], rows[l, i] + rows[l, j]) over the landmarks l.
+
+  Args:
+    dist: (N, N) float32.
+    rows: (L, N) float32 path lengths from each landmark to each node.
+  """
+  def body(l, d):
+    r = rows[l]
+    return jnp.minimum(d, r[:, None] + r[None, :])
+
+  return lax.fori_loop(0, rows.shape[0], body, dist)
+
+
+def _relax_through_neighbours(dist, nbr, edge):
+  """One round of paths i -> (direct edge) -> nbr[i, m] -> ... -> j.
+
+  Args:
+    dist: (N, N) float32 current lengths.
+    nbr: (N, M) int32 neighbour lists (-1: none).
+    edge: (N, M) float32 direct edge lengths to them (inf: no edge).
+
+  Returns:
+    (N, N) float32, symmetric if `dist` is.
+  """
+  def body(m, d):
+    via = edge[:, m][:, None] + dist[jnp.maximum(nbr[:, m], 0)]
+    return jnp.minimum(d, jnp.where((nbr[:, m] >= 0)[:, None], via, jnp.inf))
+
+  out = lax.fori_loop(0, nbr.shape[1], body, dist)
+  return jnp.minimum(out, out.T)
+
+
+@functools.partial(jax.jit, static_argnames=("max_los_cells", "neighbours",
+                                             "pivots", "relax_rounds"))
+def neighbour_travel_matrix(points_xy, mask, free, cell_size, max_los_cells,
+                            neighbours, pivots, landmark_dist=None,
+                            los_tables=None, relax_rounds=1):
+  """Obstacle-aware travel among waypoints without testing every pair.
+
+  Every entry is the length of a real obstacle-free path, built from:
+
+  * straight segments between each waypoint and its ``neighbours`` nearest
+    waypoints (straight-line order), where `segment_clear` holds;
+  * grid geodesics (`distance_fields`) from ``pivots`` waypoints evenly
+    spaced by rank among the valid ones, and the caller's
+    ``landmark_dist`` rows (e.g. the agents' starts): a pair is joined
+    through the landmark where that is shorter;
+  * ``relax_rounds`` rounds of paths that first take a straight neighbour
+    edge (around a wall that hides a near pair from each other).
+
+  A tested pair with line of sight gets exactly its straight-line length;
+  line-of-sight tests cost N * neighbours segments instead of N^2 / 2, and
+  the closure O(N^2 (pivots + L + relax_rounds * neighbours)). With the
+  valid waypoints first, padding changes nothing.
+
+  Args:
+    points_xy: (N, 2) float32 waypoint positions (x, y) in metres, at cell
+      centres (the geodesic legs run between cell centres).
+    mask: (N,) bool, True for real waypoints.
+    free: (H, W) bool, True where robots may go.
+    cell_size: () float, metres per cell.
+    max_los_cells: static int, longest segment, in cells, tested for sight.
+    neighbours: static int, waypoints tested for sight from each waypoint.
+    pivots: static int >= 0, waypoints whose grid geodesics serve as
+      landmarks.
+    landmark_dist: optional (L, N) float32 metres of real paths from other
+      landmarks to each waypoint (inf: none).
+    los_tables: optional `line_of_sight_tables(free)`.
+    relax_rounds: static int >= 0.
+
+  Returns:
+    (N, N) float32 symmetric metres, zero diagonal, inf between waypoints
+    with no path found; 0 on masked rows and columns.
+  """
+  points_xy = jnp.asarray(points_xy, jnp.float32)
+  mask = jnp.asarray(mask, bool)
+  free = jnp.asarray(free, bool)
+  n = points_xy.shape[0]
+  if los_tables is None:
+    los_tables = line_of_sight_tables(free)
+  nbr, euclid = nearest_nodes(points_xy, mask, neighbours)         # (N, M)
+  q = points_xy[jnp.maximum(nbr, 0)]                               # (N, M, 2)
+  p = jnp.broadcast_to(points_xy[:, None, :], q.shape)
+  clear = _segment_clear_cells(p / cell_size, q / cell_size, los_tables,
+                               free.shape, max_los_cells) & (nbr >= 0)
+  edge = jnp.where(clear, euclid, jnp.inf)                         # (N, M)
+  rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+  dist = jnp.full((n, n), jnp.inf, jnp.float32).at[
+      rows, jnp.where(nbr >= 0, nbr, n)].min(edge, mode="drop")
+  dist = jnp.minimum(dist, dist.T)
+  dist = jnp.where(np.eye(n, dtype=bool), 0.0, dist)
+
+  landmarks = []
+  if pivots > 0:
+    n_valid = jnp.sum(mask).astype(jnp.int32)
+    order = jnp.argsort(~mask, stable=True).astype(jnp.int32)
+    rank = (jnp.arange(pivots, dtype=jnp.int32) * n_valid) // pivots
+    pivot = order[jnp.minimum(rank, n - 1)]
+    rc = cell_of(points_xy, cell_size)                             # (N, 2)
+    fields = distance_fields(free, rc[pivot], mask[pivot], cell_size)
+    h, w = free.shape
+    r = jnp.clip(rc[:, 0], 0, h - 1)
+    c = jnp.clip(rc[:, 1], 0, w - 1)
+    landmarks.append(fields[:, r, c])                              # (P, N)
+  if landmark_dist is not None:
+    landmarks.append(jnp.asarray(landmark_dist, jnp.float32))
+  valid = mask[:, None] & mask[None, :]
+  if landmarks:
+    rows_l = jnp.where(mask[None, :], jnp.concatenate(landmarks), jnp.inf)
+    dist = _landmark_closure(dist, rows_l)
+  dist = jnp.where(valid, dist, jnp.inf)
+  for _ in range(relax_rounds):
+    dist = _relax_through_neighbours(dist, nbr, edge)
+  return jnp.where(valid, dist, 0.0)

@@ -33,14 +33,28 @@ from kctss_jax.ordered import ordered_sum
 # is priced at this length, so the core's moves take it off that agent.
 UNREACHABLE_M = 1.0e7
 
-# Nodes through which the waypoint-to-waypoint travel is closed under
-# shortest paths (`geodesic.travel_matrix(pivots=...)`): O(W^2 P) instead
-# of Floyd-Warshall's O(W^3); with the detours through every agent's start
-# on the grid geodesic, every pair gets a real path around the walls.
-TRAVEL_PIVOTS = 128
+# Travel between waypoints (`geodesic.neighbour_travel_matrix`): each
+# waypoint tests line of sight to its TRAVEL_NEIGHBOURS nearest waypoints
+# (the core's moves insert a point next to one of its 10 nearest nodes), the
+# far pairs are joined through the grid geodesics of TRAVEL_PIVOTS waypoints
+# and of every agent's start, and TRAVEL_RELAX_ROUNDS rounds of paths through
+# a straight neighbour edge shorten the near pairs that a wall hides.
+TRAVEL_NEIGHBOURS = 24
+TRAVEL_PIVOTS = 32
+TRAVEL_RELAX_ROUNDS = 1
 
-def _travel_one(scenario, alloc, max_los_cells: int) -> chex.Array:
-  """(K + Wp, K + Wp) float32 geodesic metres, starts first; masked rows 0."""
+# `travel(method="all_pairs")`, the former construction: line of sight for
+# every waypoint pair, closed through this many pivots.
+ALL_PAIRS_PIVOTS = 128
+
+METHODS = ("neighbours", "all_pairs")
+
+# The method `travel` uses when none is named (the planner names none).
+TRAVEL_METHOD = "neighbours"
+
+
+def _waypoint_travel_all_pairs(scenario, alloc, max_los_cells: int):
+  """(Wp, Wp) waypoint travel: every pair tested, then start detours."""
   k = scenario.speed_mps.shape[0]
   first = jnp.argmax(scenario.agent_mask)
   start_dist = alloc.start_dist                                   # (K, Wp)
@@ -51,14 +65,36 @@ def _travel_one(scenario, alloc, max_los_cells: int) -> chex.Array:
                               jnp.where(node_mask, node_start, 0.0),
                               scenario.free, scenario.cell_size,
                               max_los_cells, los_tables=alloc.los_tables,
-                              pivots=TRAVEL_PIVOTS)[1:, 1:]
+                              pivots=ALL_PAIRS_PIVOTS)[1:, 1:]
   valid_w = alloc.mask[:, None] & alloc.mask[None, :]
   ww = jnp.where(valid_w, ww, jnp.inf)
   # Detours through the other starts (a path start -> i and start -> j).
   sd = jnp.where(scenario.agent_mask[:, None], start_dist, jnp.inf)
   ww = jax.lax.fori_loop(
       0, k, lambda a, m: jnp.minimum(m, sd[a][:, None] + sd[a][None, :]), ww)
-  ww = jnp.where(jnp.eye(ww.shape[0], dtype=bool), 0.0, ww)
+  return jnp.where(jnp.eye(ww.shape[0], dtype=bool), 0.0, ww)
+
+
+def _waypoint_travel_neighbours(scenario, alloc, max_los_cells: int):
+  """(Wp, Wp) waypoint travel from near neighbours and landmarks."""
+  sd = jnp.where(scenario.agent_mask[:, None], alloc.start_dist, jnp.inf)
+  ww = geodesic.neighbour_travel_matrix(
+      alloc.xy, alloc.mask, scenario.free, scenario.cell_size, max_los_cells,
+      TRAVEL_NEIGHBOURS, TRAVEL_PIVOTS, landmark_dist=sd,
+      los_tables=alloc.los_tables, relax_rounds=TRAVEL_RELAX_ROUNDS)
+  valid_w = alloc.mask[:, None] & alloc.mask[None, :]
+  return jnp.where(valid_w, ww, jnp.inf)
+
+
+def _travel_one(scenario, alloc, max_los_cells: int,
+                method: str) -> chex.Array:
+  """(K + Wp, K + Wp) float32 geodesic metres, starts first; masked rows 0."""
+  k = scenario.speed_mps.shape[0]
+  if method == "all_pairs":
+    ww = _waypoint_travel_all_pairs(scenario, alloc, max_los_cells)
+  else:
+    ww = _waypoint_travel_neighbours(scenario, alloc, max_los_cells)
+  sd = jnp.where(scenario.agent_mask[:, None], alloc.start_dist, jnp.inf)
   sw = jnp.minimum(sd, UNREACHABLE_M)
   ww = jnp.minimum(ww, UNREACHABLE_M)
   top = jnp.concatenate([jnp.zeros((k, k)), sw], axis=1)
@@ -68,8 +104,8 @@ def _travel_one(scenario, alloc, max_los_cells: int) -> chex.Array:
   return jnp.where(nodes[:, None] & nodes[None, :], dist, 0.0)
 
 
-@functools.partial(jax.jit, static_argnames="max_los_cells")
-def travel(batch, alloc, max_los_cells: int) -> chex.Array:
+def travel(batch, alloc, max_los_cells: int,
+           method: str | None = None) -> chex.Array:
   """(B, K + Wp, K + Wp) geodesic travel between starts and waypoints.
 
   One scenario at a time (`lax.map`): the matrix and its line-of-sight tests
@@ -79,12 +115,24 @@ def travel(batch, alloc, max_los_cells: int) -> chex.Array:
     batch: batched `Scenario`.
     alloc: its batched `stages.Allocation`.
     max_los_cells: longest waypoint-to-waypoint segment tested for sight.
+    method: "neighbours" (line of sight to the nearest waypoints, landmark
+      geodesics for the rest) or "all_pairs" (every pair tested, closed
+      through `ALL_PAIRS_PIVOTS` pivots; W^2 segment tests); None:
+      `TRAVEL_METHOD`.
 
   Returns:
     (B, V, V) float32 metres, V = K + Wp, starts first; 0 on masked rows,
     columns and start-to-start entries.
   """
-  return jax.lax.map(lambda a: _travel_one(a[0], a[1], max_los_cells),
+  method = TRAVEL_METHOD if method is None else method
+  if method not in METHODS:
+    raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+  return _travel(batch, alloc, max_los_cells, method)
+
+
+@functools.partial(jax.jit, static_argnames=("max_los_cells", "method"))
+def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
+  return jax.lax.map(lambda a: _travel_one(a[0], a[1], max_los_cells, method),
                      (batch, alloc))
 
 
