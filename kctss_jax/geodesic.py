@@ -492,8 +492,8 @@ def _landmark_closure(dist, rows):
     dist: (N, N) float32.
     rows: (L, N) float32 path lengths from each landmark to each node.
   """
-  def body(l, d):
-    r = rows[l]
+  def body(i, d):
+    r = rows[i]
     return jnp.minimum(d, r[:, None] + r[None, :])
 
   return lax.fori_loop(0, rows.shape[0], body, dist)

@@ -1,5 +1,4 @@
 """minmax_stage.travel against numpy: both methods, real paths, padding."""
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
