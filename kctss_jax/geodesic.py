@@ -1,6 +1,6 @@
 """Travel distances around blocked cells.
 
-Three kernels, all pure, jit-able and vmappable with fixed shapes:
+Kernels, all pure, jit-able and vmappable with fixed shapes:
 
 * `distance_fields`: exact shortest-path lengths on the 8-connected grid of
   free cells (no corner cutting) from a set of source cells, by repeated
@@ -9,6 +9,9 @@ Three kernels, all pure, jit-able and vmappable with fixed shapes:
   segment against the blocked cells.
 * `travel_matrix`: obstacle-aware travel distances among a cluster's nodes
   (an agent's start plus waypoints), closed under shortest paths.
+* `neighbour_travel_matrix`: travel among many waypoints with line-of-sight
+  tests only to each one's nearest neighbours, the rest joined through the
+  grid geodesics of a few landmarks (N * M segment tests, not N^2 / 2).
 
 Grid index is ``[row, col]``; world coordinates are ``(x, y)`` metres, with
 cell ``(r, c)`` centred at ``((c + 0.5) * cell_size, (r + 0.5) * cell_size)``.

@@ -6,10 +6,13 @@ core uses (every agent's start, then every waypoint slot):
 
 * start -> waypoint: the grid geodesic of the coverage stage
   (`stages.Allocation.start_dist`, around blocked cells);
-* waypoint -> waypoint: `geodesic.travel_matrix` over the first live
-  agent's start and all the waypoints (straight segments with line of sight,
-  closed under shortest paths), then the detour through any other start
-  where that is shorter.
+* waypoint -> waypoint: `geodesic.neighbour_travel_matrix`: the straight
+  segment where a waypoint sees one of its `TRAVEL_NEIGHBOURS` nearest, the
+  path through a landmark (the grid geodesics of `TRAVEL_PIVOTS` waypoints
+  and of every start) where that is shorter, and paths that begin with a
+  straight neighbour hop. ``method="all_pairs"`` is the former matrix:
+  `geodesic.travel_matrix` with every pair tested for sight (W^2 / 2
+  segments), closed through `ALL_PAIRS_PIVOTS` pivots and the starts.
 
 Every entry is the length of a real obstacle-free path. `solve` runs the
 core on it; `reassign` rebuilds the allocation (sizes, groups, areas) from
