@@ -491,15 +491,16 @@ def nearest_nodes(points_xy, mask, count: int):
 def _landmark_closure(dist, rows):
   """min(dist[i, j], rows[l, i] + rows[l, j]) over the landmarks l.
 
+  Unrolled over the (static, few) landmarks: XLA fuses the passes into one
+  sweep over the matrix, several times faster than a loop of passes.
+
   Args:
     dist: (N, N) float32.
     rows: (L, N) float32 path lengths from each landmark to each node.
   """
-  def body(i, d):
-    r = rows[i]
-    return jnp.minimum(d, r[:, None] + r[None, :])
-
-  return lax.fori_loop(0, rows.shape[0], body, dist)
+  for i in range(rows.shape[0]):
+    dist = jnp.minimum(dist, rows[i][:, None] + rows[i][None, :])
+  return dist
 
 
 def _relax_through_neighbours(dist, nbr, edge):

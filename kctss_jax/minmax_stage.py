@@ -46,6 +46,11 @@ TRAVEL_NEIGHBOURS = 24
 TRAVEL_PIVOTS = 32
 TRAVEL_RELAX_ROUNDS = 1
 
+# Scenarios whose travel is built side by side (vmapped): as many as keep
+# one (V, V) matrix per scenario under this many entries in all; the rest
+# of the batch follows in further such chunks (`lax.map(batch_size=...)`).
+TRAVEL_CHUNK_ENTRIES = 1 << 24
+
 # `travel(method="all_pairs")`, the former construction: line of sight for
 # every waypoint pair, closed through this many pivots.
 ALL_PAIRS_PIVOTS = 128
@@ -111,8 +116,10 @@ def travel(batch, alloc, max_los_cells: int,
            method: str | None = None) -> chex.Array:
   """(B, K + Wp, K + Wp) geodesic travel between starts and waypoints.
 
-  One scenario at a time (`lax.map`): the matrix and its line-of-sight tests
-  are the largest arrays of the stage.
+  Scenarios in chunks of up to `TRAVEL_CHUNK_ENTRIES` matrix entries,
+  vmapped within a chunk (`lax.map` with a batch size); "all_pairs" one
+  scenario at a time, its W^2 / 2 line-of-sight tests being the largest
+  arrays of the stage.
 
   Args:
     batch: batched `Scenario`.
@@ -135,8 +142,12 @@ def travel(batch, alloc, max_los_cells: int,
 
 @functools.partial(jax.jit, static_argnames=("max_los_cells", "method"))
 def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
+  b = alloc.mask.shape[0]
+  v = batch.speed_mps.shape[1] + alloc.mask.shape[1]
+  chunk = 1 if method == "all_pairs" else max(
+      1, min(b, TRAVEL_CHUNK_ENTRIES // (v * v)))
   return jax.lax.map(lambda a: _travel_one(a[0], a[1], max_los_cells, method),
-                     (batch, alloc))
+                     (batch, alloc), batch_size=chunk)
 
 
 def routing_config(objective: str) -> routing.RoutingConfig:
