@@ -464,8 +464,9 @@ def travel_matrix(points_xy, mask, start_dist, free, cell_size,
 def nearest_nodes(points_xy, mask, count: int):
   """Each node's nearest valid other nodes by straight-line distance.
 
-  Ties go to the lower index, and masked nodes are never picked, so with the
-  valid nodes first the lists do not depend on how much padding follows.
+  Ranked by squared distance (exact for cell centres). Ties go to the
+  lower index, and masked nodes are never picked, so with the valid nodes
+  first the lists do not depend on how much padding follows.
 
   Args:
     points_xy: (N, 2) float32 positions (x, y) in metres.
@@ -480,12 +481,14 @@ def nearest_nodes(points_xy, mask, count: int):
   n = points_xy.shape[0]
   count = min(count, max(n - 1, 0))
   delta = points_xy[:, None, :] - points_xy[None, :, :]
-  d = jnp.sqrt(jnp.sum(delta * delta, axis=-1))                    # (N, N)
+  d2 = jnp.sum(delta * delta, axis=-1)                   # (N, N) squared
   allowed = mask[:, None] & mask[None, :] & ~np.eye(n, dtype=bool)
-  neg, idx = lax.top_k(jnp.where(allowed, -d, -jnp.inf), count)
+  neg, idx = lax.top_k(jnp.where(allowed, -d2, -jnp.inf), count)
   ok = jnp.isfinite(neg)
-  return (jnp.where(ok, idx, -1).astype(jnp.int32),
-          jnp.where(ok, -neg, jnp.inf))
+  idx = jnp.where(ok, idx, -1).astype(jnp.int32)
+  gap = points_xy[jnp.maximum(idx, 0)] - points_xy[:, None, :]
+  euclid = jnp.sqrt(jnp.sum(gap * gap, axis=-1))
+  return idx, jnp.where(ok, euclid, jnp.inf)
 
 
 def _landmark_closure(dist, rows):
@@ -577,9 +580,12 @@ def neighbour_travel_matrix(points_xy, mask, free, cell_size, max_los_cells,
                                free.shape, max_los_cells) & (nbr >= 0)
   edge = jnp.where(clear, euclid, jnp.inf)                         # (N, M)
   rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
+  cols = jnp.where(nbr >= 0, nbr, n)
+  # Both directions in one scatter: the matrix is symmetric without a
+  # transpose pass.
   dist = jnp.full((n, n), jnp.inf, jnp.float32).at[
-      rows, jnp.where(nbr >= 0, nbr, n)].min(edge, mode="drop")
-  dist = jnp.minimum(dist, dist.T)
+      jnp.concatenate([rows, cols]), jnp.concatenate([cols, rows])].min(
+          jnp.concatenate([edge, edge]), mode="drop")
   dist = jnp.where(np.eye(n, dtype=bool), 0.0, dist)
 
   landmarks = []

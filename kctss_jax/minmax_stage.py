@@ -40,11 +40,13 @@ UNREACHABLE_M = 1.0e7
 # waypoint tests line of sight to its TRAVEL_NEIGHBOURS nearest waypoints
 # (the core's moves insert a point next to one of its 10 nearest nodes), the
 # far pairs are joined through the grid geodesics of TRAVEL_PIVOTS waypoints
-# and of every agent's start, and TRAVEL_RELAX_ROUNDS rounds of paths through
-# a straight neighbour edge shorten the near pairs that a wall hides.
+# and of every agent's start. TRAVEL_RELAX_ROUNDS rounds of paths through a
+# straight neighbour edge would shorten the near pairs that a wall hides; on
+# the bench_minmax cases they changed the makespan by under 1% for up to a
+# third of the travel time, so none are run.
 TRAVEL_NEIGHBOURS = 24
 TRAVEL_PIVOTS = 32
-TRAVEL_RELAX_ROUNDS = 1
+TRAVEL_RELAX_ROUNDS = 0
 
 # Scenarios whose travel is built side by side (vmapped): as many as keep
 # one (V, V) matrix per scenario under this many entries in all; the rest

@@ -11,9 +11,9 @@ NEIGHBOURS, PIVOTS, MAX_LOS = 4, 3, 6
 
 
 def nearest_ref(points, mask, count):
-  """Stable sort of straight-line distances: ties to the lower index."""
+  """Stable sort of squared distances: ties to the lower index."""
   n = len(points)
-  d = np.linalg.norm(points[:, None].astype(np.float64) - points[None], axis=-1)
+  d = np.sum((points[:, None].astype(np.float64) - points[None]) ** 2, axis=-1)
   nbr = np.full((n, count), -1)
   for i in np.flatnonzero(mask):
     others = [j for j in np.argsort(d[i], kind="stable") if j != i and mask[j]]
