@@ -480,9 +480,12 @@ def nearest_nodes(points_xy, mask, count: int):
   """
   n = points_xy.shape[0]
   count = min(count, max(n - 1, 0))
-  delta = points_xy[:, None, :] - points_xy[None, :, :]
-  d2 = jnp.sum(delta * delta, axis=-1)                   # (N, N) squared
-  allowed = mask[:, None] & mask[None, :] & ~np.eye(n, dtype=bool)
+  # Per coordinate, not over an (N, N, 2) difference: one elementwise
+  # fusion, several times faster on the CPU, and the same values.
+  x, y = points_xy[:, 0], points_xy[:, 1]
+  d2 = (x[:, None] - x[None, :]) ** 2 + (y[:, None] - y[None, :]) ** 2
+  node = jnp.arange(n)
+  allowed = mask[:, None] & mask[None, :] & (node[:, None] != node[None, :])
   neg, idx = lax.top_k(jnp.where(allowed, -d2, -jnp.inf), count)
   ok = jnp.isfinite(neg)
   idx = jnp.where(ok, idx, -1).astype(jnp.int32)
@@ -586,7 +589,8 @@ def neighbour_travel_matrix(points_xy, mask, free, cell_size, max_los_cells,
   dist = jnp.full((n, n), jnp.inf, jnp.float32).at[
       jnp.concatenate([rows, cols]), jnp.concatenate([cols, rows])].min(
           jnp.concatenate([edge, edge]), mode="drop")
-  dist = jnp.where(np.eye(n, dtype=bool), 0.0, dist)
+  node = jnp.arange(n)
+  dist = jnp.where(node[:, None] == node[None, :], 0.0, dist)
 
   landmarks = []
   if pivots > 0:
