@@ -45,7 +45,7 @@ def make_batch(rng, per_agent: int, agents: int, batch: int):
   side = int(math.ceil(_FOV_CELLS * math.sqrt(agents * per_agent) * 1.05))
   return kctss_jax.stack([kctss_jax.random_scenario(
       rng, height=side, width=side, num_agents=agents,
-      num_obstacles=max(1, side // 40), max_obstacle_side=max(2, side // 20),
+      num_obstacles=max(1, side // 40), max_obstacle_side=max(3, side // 20),
       fov_cells=np.array([_FOV_CELLS])) for _ in range(batch)]), side
 
 

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 import kctss_jax
-from kctss_jax import geodesic, minmax_stage, planner, scenario as scenario_lib
+from kctss_jax import minmax_stage, planner, scenario as scenario_lib
 from kctss_jax import selection, stages
 from kctss_jax.types import PlannerConfig
+from test_minmax_travel import numpy_travel
 
 # One fixed waypoint capacity keeps every plan of this file in one shape.
 FAST = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=8, population=2, children=2),
@@ -25,47 +26,13 @@ def _scenario(seed, num_agents=3):
       fov_cells_range=(3, 5))
 
 
-def _floyd(d):
-  for m in range(d.shape[0]):
-    d = np.minimum(d, d[:, m:m + 1] + d[m:m + 1, :])
-  return d
-
-
 def _numpy_travel(s, wp_xy):
-  """(K + n, K + n) travel in numpy, as `minmax_stage.travel` defines it:
-  grid geodesics from the starts; between waypoints, shortest paths over
-  straight segments with line of sight and the first start, then the detour
-  through any one start where shorter. Also returns the full closure over
-  every node (a lower bound)."""
-  free = np.asarray(s.free)
-  cs = float(s.cell_size)
-  xy = np.asarray(s.agents_xy, np.float64)
-  k, n = xy.shape[0], wp_xy.shape[0]
-  starts = np.floor(xy[:, ::-1] / cs).astype(int)
-  fields = np.asarray(geodesic.distance_fields(
-      s.free, jnp.asarray(starts), s.agent_mask, s.cell_size), np.float64)
-  assert free[starts[:, 0], starts[:, 1]].all()
-  rc = np.floor(wp_xy[:, ::-1] / cs).astype(int)
-  off = np.linalg.norm(xy - (starts[:, ::-1] + 0.5) * cs, axis=1)
-  sd = fields[:, rc[:, 0], rc[:, 1]] + off[:, None]                # (K, n)
-  p = np.repeat(wp_xy[:, None], n, 1).reshape(-1, 2)
-  q = np.repeat(wp_xy[None], n, 0).reshape(-1, 2)
-  clear = np.asarray(geodesic.segment_clear(
-      jnp.asarray(p, jnp.float32), jnp.asarray(q, jnp.float32), s.free,
-      s.cell_size, FAST.max_los_cells)).reshape(n, n)
-  los = np.where(clear, np.linalg.norm(wp_xy[:, None] - wp_xy[None], axis=-1), np.inf)
-  np.fill_diagonal(los, 0.0)
-  d1 = np.zeros((n + 1, n + 1))
-  d1[0, 1:], d1[1:, 0], d1[1:, 1:] = sd[0], sd[0], los
-  ww = _floyd(d1)[1:, 1:]
-  ww = np.minimum(ww, np.min(sd[:, :, None] + sd[:, None, :], axis=0))
-  np.fill_diagonal(ww, 0.0)
-  d = np.zeros((k + n, k + n))
-  d[:k, k:], d[k:, :k], d[k:, k:] = sd, sd.T, ww
-  full = np.full((k + n, k + n), np.inf)
-  full[:k, k:], full[k:, :k], full[k:, k:] = sd, sd.T, los
-  np.fill_diagonal(full, 0.0)
-  return d, _floyd(full)
+  """(K + n, K + n) travel in numpy, as `minmax_stage.travel` defines it
+  (`test_minmax_travel.numpy_travel`), and the straight-line lengths between
+  the nodes (a lower bound: every entry is a real path)."""
+  xy = np.concatenate([np.asarray(s.agents_xy, np.float64), wp_xy])
+  return (numpy_travel(s, wp_xy),
+          np.linalg.norm(xy[:, None] - xy[None], axis=-1))
 
 
 def _core(s, key):
