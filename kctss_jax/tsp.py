@@ -727,9 +727,13 @@ def default_config(n: int, objective: Literal["path", "cycle"] = "path"
                    ) -> TSPConfig:
   """Settings `solve` uses when called without a config.
 
-  Sized for instances of ``n`` padded nodes; today the same as `config_for`,
-  kept apart so that tuning the defaults of a plain call never changes the
-  plans of callers that pass `config_for`'s settings explicitly.
+  Sized for instances of ``n`` padded nodes. Kept apart from `config_for` so
+  that tuning the defaults of a plain call never changes the plans of callers
+  that pass `config_for`'s settings explicitly. Up to 32 nodes one child slot
+  with a longer search per node is faster than several slots at the same
+  quality (the local optima of small instances are few, and a slot restarts
+  from a new child as soon as it reaches one); from 33 nodes on the settings
+  are `config_for`'s.
 
   Args:
     n: padded number of nodes N.
@@ -738,6 +742,12 @@ def default_config(n: int, objective: Literal["path", "cycle"] = "path"
   Returns:
     A `TSPConfig`.
   """
+  if n <= 16:
+    return TSPConfig(objective=objective, steps=0, steps_per_node=6,
+                     children=1, moves_per_round=8, chunk=64, kick_span=6)
+  if n <= 32:
+    return TSPConfig(objective=objective, steps=0, steps_per_node=16,
+                     children=1, moves_per_round=8, chunk=64, kick_span=10)
   return config_for(n, objective)
 
 

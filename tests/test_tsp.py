@@ -251,7 +251,12 @@ def test_no_config_means_default_config_sized_to_the_instances():
   rng = np.random.default_rng(8)
   dist = random_instances(rng, BATCH, NODES)
   mask = random_masks(rng, BATCH, NODES)
-  assert tsp.default_config(NODES) == tsp.config_for(NODES, "path")
+  # Small instances get their own defaults; from 33 nodes on, the planner's.
+  assert tsp.default_config(NODES).objective == "path"
+  assert tsp.default_config(NODES).children == 1
+  for objective in ("path", "cycle"):
+    assert (tsp.default_config(64, objective)
+            == tsp.config_for(64, objective))
   default = tsp.solve(dist, mask, jax.random.key(1))
   explicit = tsp.solve(dist, mask, jax.random.key(1), tsp.default_config(NODES))
   np.testing.assert_array_equal(default[0], explicit[0])
