@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from kctss_jax import geodesic
+from kctss_jax import programs
 from kctss_jax import routing
 from kctss_jax import waypoints
 from kctss_jax.ordered import ordered_sum
@@ -142,7 +143,7 @@ def travel(batch, alloc, max_los_cells: int,
   return _travel(batch, alloc, max_los_cells, method)
 
 
-@functools.partial(jax.jit, static_argnames=("max_los_cells", "method"))
+@functools.partial(programs.stored_jit, static_argnames=("max_los_cells", "method"))
 def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
   b = alloc.mask.shape[0]
   v = batch.speed_mps.shape[1] + alloc.mask.shape[1]
@@ -198,7 +199,7 @@ def _reassign_one(scenario, cov, alloc, assignment):
                        offset=offset, area_m2=area)
 
 
-@jax.jit
+@programs.stored_jit
 def reassign(batch, cov, alloc, assignment):
   """The allocation with the core's split: sizes, groups and areas.
 
@@ -231,7 +232,7 @@ def _lengths_one(dist, routes, agent_mask):
   return jnp.where(has, fwd, 0.0), jnp.where(has, rev, 0.0)
 
 
-@jax.jit
+@programs.stored_jit
 def lengths(dist, routes, agent_mask):
   """(B, K) forward and reverse open-path lengths of the core's routes.
 

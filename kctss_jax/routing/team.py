@@ -11,7 +11,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from kctss_jax import buckets, counter_rng
+from kctss_jax import buckets, counter_rng, programs
 from kctss_jax.ordered import ordered_sum
 from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
@@ -116,7 +116,7 @@ def _prepare_one(points, starts, speed, pmask, amask, travel, k: int):
           amask[aorder], dist, porder, aorder)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@functools.partial(programs.stored_jit, static_argnames=("config",))
 def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
            travel_m, config):
   """Compacted instances, their neighbour lists and the restarts' starts.
@@ -156,7 +156,7 @@ def _seeds(keys: jax.Array, restarts: int, rnd) -> jax.Array:
   return jax.vmap(per)(keys)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+@functools.partial(programs.stored_jit, static_argnames=("config",))
 def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config):
   """One round of inter-route moves and perturbations on every restart: (B, S, K, N)."""
   seeds = _seeds(keys, routes.shape[1], rnd)
@@ -165,7 +165,7 @@ def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config):
   return search(dist, speed, amask, pmask, nbr, routes, seeds, config, True)
 
 
-@functools.partial(jax.jit, static_argnames=("config", "cap", "full"))
+@functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
 def _order(dist, routes, keys, rnd, config, cap: int, full: bool):
   """Every route of every restart re-ordered: (B, S, K, N), (B, S, K)."""
   batch, s, k, _ = routes.shape
@@ -176,7 +176,7 @@ def _order(dist, routes, keys, rnd, config, cap: int, full: bool):
   return out.reshape(routes.shape), length.reshape(batch, s, k)
 
 
-@jax.jit
+@programs.stored_jit
 def _keep(moved, moved_len, best, best_len, speed, amask):
   """The best routes so far of every restart (smaller makespan, then total)."""
   score = jax.vmap(jax.vmap(_score, in_axes=(0, None, None)))
@@ -228,7 +228,7 @@ def _teams(inst, nbr, routes, keys, config):
   return _pick(best, best_len, start, start_len, speed, amask, s)
 
 
-@functools.partial(jax.jit, static_argnames="s")
+@functools.partial(programs.stored_jit, static_argnames="s")
 def _pick(best, best_len, start, start_len, speed, amask, s: int):
   score = jax.vmap(jax.vmap(_score, in_axes=(0, None, None)))
 
@@ -252,7 +252,7 @@ def _expand(routes, length, porder, aorder, k, n):
   return routes, length[inv_a]
 
 
-@jax.jit
+@programs.stored_jit
 def _finish(best, start, porder, aorder, speed_mps, agent_mask):
   """Both results in the caller's indices, as `Routes`."""
   k, n = best[0].shape[1], porder.shape[1]
