@@ -195,6 +195,10 @@ def test_two_host_devices_give_the_results_of_one(tmp_path):
   out = str(tmp_path / "two.npz")
   env = _env()
   env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+  # The two-device run goes through the stored programs (traced and stored
+  # into a fresh folder), this process through jax.jit.
+  env["KCTSS_PROGRAMS"] = "1"
+  env["KCTSS_CACHE_DIR"] = str(tmp_path / "cache")
   code = _TWO_DEVICES.format(tests=os.path.dirname(os.path.abspath(__file__)),
                              out=out)
   proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=ROOT,
