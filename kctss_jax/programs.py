@@ -17,6 +17,8 @@ compilation cache is off (``KCTSS_CACHE=0``) or the programs folder is
 are those of `jax.jit`), and programs that cannot be exported run through
 `jax.jit` as usual. The stored and the traced program are
 the same computation: results are identical bit for bit (tests compare them).
+The folder is trusted as the compilation cache is (its files are loaded and run):
+keep it where only its user writes.
 """
 from __future__ import annotations
 
