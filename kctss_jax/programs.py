@@ -83,9 +83,15 @@ def _environment() -> str:
                    f"devices={jax.device_count()}", *flags])
 
 
-def _aval_text(leaf) -> str:
+def _spec(leaf) -> jax.ShapeDtypeStruct:
+  """Shape, dtype and weak type of an input leaf (what a program is traced for)."""
   aval = jax.typeof(leaf)
-  return f"{aval.dtype}{list(aval.shape)}{'w' if getattr(aval, 'weak_type', False) else ''}"
+  return jax.ShapeDtypeStruct(aval.shape, aval.dtype,
+                              weak_type=getattr(aval, "weak_type", False))
+
+
+def _spec_text(spec: jax.ShapeDtypeStruct) -> str:
+  return f"{spec.dtype}{list(spec.shape)}{'w' if spec.weak_type else ''}"
 
 
 def counts() -> dict:
@@ -130,18 +136,19 @@ class StoredFunction:
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
       return self._jitted(*args, **kwargs)
     try:
-      mem_key = (in_tree, tuple(_aval_text(x) for x in leaves), repr(static))
+      specs = [_spec(x) for x in leaves]
     except TypeError:  # a leaf JAX cannot type: let jit report it
       return self._jitted(*args, **kwargs)
+    mem_key = (in_tree, tuple(_spec_text(x) for x in specs), repr(static))
     runner = self._runners.get(mem_key)
     if runner is None:
-      runner = self._runner(place, mem_key, leaves, in_tree, static)
+      runner = self._runner(place, mem_key, specs, in_tree, static)
     if runner is False:
       return self._jitted(*args, **kwargs)
     call, out_tree = runner
     return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
 
-  def _runner(self, place, mem_key, leaves, in_tree, static):
+  def _runner(self, place, mem_key, specs, in_tree, static):
     with self._lock:
       lock = self._key_locks.setdefault(mem_key, threading.Lock())
     with lock:
@@ -156,11 +163,11 @@ class StoredFunction:
       if runner is not None:
         _LOG.debug("Loaded stored program %s for jit", self.__name__)
       else:
-        runner = self._export(path, leaves, in_tree, dict(static))
+        runner = self._export(path, specs, in_tree, dict(static))
       self._runners[mem_key] = runner
       return runner
 
-  def _export(self, path, leaves, in_tree, static):
+  def _export(self, path, specs, in_tree, static):
     """Traces the program once, stores it, and returns its runner (or False)."""
     out_trees = []
 
@@ -173,9 +180,6 @@ class StoredFunction:
 
     flat.__name__ = getattr(self._fun, "__name__", "stored")
     flat.__qualname__ = getattr(self._fun, "__qualname__", flat.__name__)
-    specs = [jax.ShapeDtypeStruct(jax.typeof(x).shape, jax.typeof(x).dtype,
-                                  weak_type=getattr(jax.typeof(x), "weak_type", False))
-             for x in leaves]
     try:
       exported = jax_export.export(jax.jit(flat, keep_unused=True))(*specs)
       blob = exported.serialize()
