@@ -278,24 +278,50 @@ def random_scenario(rng: np.random.Generator, *, height: int = 40,
                    prior=prior)
 
 
+def _root(parent: list[int], i: int) -> int:
+  """Root of run ``i`` in the union-find forest ``parent`` (path halving)."""
+  while parent[i] != i:
+    parent[i] = parent[parent[i]]
+    i = parent[i]
+  return i
+
+
 def largest_region(free: np.ndarray) -> np.ndarray:
-  """The largest 4-connected component of free cells, as a bool mask."""
-  labels = -np.ones(free.shape, np.int64)
-  best, best_size, label = None, 0, 0
-  for start in np.argwhere(free):
-    if labels[tuple(start)] >= 0:
-      continue
-    stack_, size = [tuple(start)], 0
-    labels[tuple(start)] = label
-    while stack_:
-      r, c = stack_.pop()
-      size += 1
-      for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
-        if (0 <= nr < free.shape[0] and 0 <= nc < free.shape[1]
-            and free[nr, nc] and labels[nr, nc] < 0):
-          labels[nr, nc] = label
-          stack_.append((nr, nc))
-    if size > best_size:
-      best, best_size = label, size
-    label += 1
-  return labels == best if best is not None else np.zeros_like(free)
+  """The largest 4-connected component of free cells, as a bool mask.
+
+  Free cells are grouped into row runs; runs overlapping in consecutive rows
+  are joined (union-find over runs, whose count grows with the rows, not
+  the cells). Ties go to the component whose first cell comes first in
+  row-major order.
+
+  Args:
+    free: (H, W) bool free cells.
+
+  Returns:
+    (H, W) bool, the largest component (all False without free cells).
+  """
+  free = np.asarray(free, bool)
+  if not free.any():
+    return np.zeros_like(free)
+  h, w = free.shape
+  edges = np.diff(np.pad(free, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+  rows, first = np.nonzero(edges == 1)       # run starts, row-major order
+  _, stop = np.nonzero(edges == -1)          # run ends (exclusive), same order
+  length = stop - first
+  run_of = np.full(h * w, -1, np.int64)
+  cells = np.repeat(rows * w + first - np.cumsum(np.r_[0, length[:-1]]),
+                    length) + np.arange(int(length.sum()))
+  run_of[cells] = np.repeat(np.arange(len(length)), length)
+  run_of = run_of.reshape(h, w)
+  both = free[:-1] & free[1:]
+  num = len(length)
+  pairs = np.unique(run_of[:-1][both] * num + run_of[1:][both])
+  parent = list(range(num))
+  for a, b in zip((pairs // num).tolist(), (pairs % num).tolist()):
+    ra, rb = _root(parent, a), _root(parent, b)
+    if ra != rb:                             # the smaller id (earlier run) is the root
+      parent[max(ra, rb)] = min(ra, rb)
+  root = np.array([_root(parent, i) for i in range(num)])
+  size = np.bincount(root, weights=length, minlength=num)
+  best = int(np.argmax(size))                # first of equal sizes: earliest cell
+  return free & (root[np.maximum(run_of, 0)] == best)

@@ -5,7 +5,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import kctss_jax
-from kctss_jax import geodesic
+from kctss_jax import data, geodesic
 from kctss_jax import scenario as scenario_lib
 
 
@@ -222,3 +222,51 @@ def test_planner_settings_that_size_arrays_are_bounded(field, value):
                      rf"in \[\d+, \d+\], got {value!r}"):
     check_planner_config(config)
   check_planner_config(PlannerConfig(horizon_waypoints=256, max_waypoints=None))
+
+
+def _largest_region_reference(free):
+  """Flood fill from each unlabelled free cell in row-major order (reference)."""
+  labels = -np.ones(free.shape, np.int64)
+  best, best_size, label = None, 0, 0
+  for start in np.argwhere(free):
+    if labels[tuple(start)] >= 0:
+      continue
+    stack_, size = [tuple(start)], 0
+    labels[tuple(start)] = label
+    while stack_:
+      r, c = stack_.pop()
+      size += 1
+      for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+        if (0 <= nr < free.shape[0] and 0 <= nc < free.shape[1]
+            and free[nr, nc] and labels[nr, nc] < 0):
+          labels[nr, nc] = label
+          stack_.append((nr, nc))
+    if size > best_size:
+      best, best_size = label, size
+    label += 1
+  return labels == best if best is not None else np.zeros_like(free)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), h=st.integers(1, 24),
+                  w=st.integers(1, 24), density=st.floats(0.0, 1.0))
+def test_largest_region_matches_flood_fill(seed, h, w, density):
+  free = np.random.default_rng(seed).random((h, w)) < density
+  got = scenario_lib.largest_region(free)
+  np.testing.assert_array_equal(got, _largest_region_reference(free))
+
+
+def test_largest_region_ties_and_shipped_maps():
+  # Two components of equal size: the one with the earlier first cell wins.
+  free = np.array([[1, 0, 1], [1, 0, 1]], bool)
+  np.testing.assert_array_equal(scenario_lib.largest_region(free),
+                                [[1, 0, 0], [1, 0, 0]])
+  # A spiral-like comb joined only at the bottom row.
+  comb = np.zeros((5, 7), bool)
+  comb[:, ::2] = True
+  comb[4] = True
+  assert scenario_lib.largest_region(comb).sum() == comb.sum()
+  for name in ("maze-32-32-4", "room-64-64-8", "random-64-64-20"):
+    grid = np.asarray(data.load_map(name).free, bool)
+    np.testing.assert_array_equal(scenario_lib.largest_region(grid),
+                                  _largest_region_reference(grid))
