@@ -7,6 +7,11 @@ resident memory, the per-stage split, and the ratio against `plan` called per
 scenario in a Python loop on the first `--loop` scenarios (warm, same process).
 
   python experiments/bench_plan.py [--batch 256 --agents 50 --size 200]
+      [--routing paper|minmax|both]
+
+``--routing both`` runs the whole benchmark for ``PlannerConfig(routing=
+"paper")`` and then ``"minmax"`` in the same process, on the same scenarios,
+and reports the ratio of their warm run times and makespans.
 """
 from __future__ import annotations
 
@@ -68,27 +73,9 @@ def stage_split(batch, key, config, tsp_workers):
   return {labels[n]: round(v, 3) for n, v in spent.items()}
 
 
-def main():
-  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  common_args.workload(parser, batch=256, agents=50, size=200)
-  parser.add_argument("--unit-fov", type=int, default=5)
-  common_args.runs(parser, repeats=3)
-  parser.add_argument("--loop", type=int, default=8,
-                      help="scenarios planned one by one with plan() for the ratio")
-  parser.add_argument("--tsp-threads", type=int, default=None,
-                      help="threads running the TSP buckets (default: the planner's)")
-  common_args.output(parser, "results/bench_plan.json")
-  args = parser.parse_args()
-
-  workers = (planner.default_tsp_workers() if args.tsp_threads is None
-             else args.tsp_threads)
-  rng = np.random.default_rng(args.seed)
-  scenarios = [make_scenario(rng, args.size, args.agents, args.unit_fov)
-               for _ in range(args.batch)]
-  batch = kctss_jax.stack(scenarios)
-  config = PlannerConfig()
+def bench(args, scenarios, batch, config, workers):
+  """Compile, warm runs, stage split and the `plan` loop of one config."""
   key = jax.random.key(args.seed)
-
   plan_batch = functools.partial(kctss_jax.plan_batch, tsp_workers=workers)
   with count_traces() as traces:
     first, plan = timed(plan_batch, batch, key, config)
@@ -96,7 +83,8 @@ def main():
   for i in range(args.repeats):
     dt, plan = timed(plan_batch, batch, key, config)
     runs.append(dt)
-    print(f"  warm run {i + 1}/{args.repeats}: {dt:.2f} s", flush=True)
+    print(f"  {config.routing}: warm run {i + 1}/{args.repeats}: {dt:.2f} s",
+          flush=True)
   run = statistics.median(runs)
   split = stage_split(batch, key, config, workers)
 
@@ -107,19 +95,51 @@ def main():
   t0 = time.perf_counter()
   for i in range(loop_n):
     jax.block_until_ready(kctss_jax.plan(scenarios[i], keys[i], config))
-  loop_per = (time.perf_counter() - t0) / loop_n
-
-  peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-  result = dict(
-      batch=args.batch, agents=args.agents, size=args.size, unit_fov_cells=args.unit_fov,
-      compile_s=first - run, first_call_s=first, run_s=run, runs_s=runs,
-      per_scenario_s=run / args.batch, loop_per_scenario_s=loop_per,
-      speedup_vs_loop=loop_per / (run / args.batch), peak_rss_gb=peak_gb,
+  loop_per = (time.perf_counter() - t0) / max(loop_n, 1)
+  return dict(
+      routing=config.routing, compile_s=first - run, first_call_s=first,
+      run_s=run, runs_s=runs, per_scenario_s=run / args.batch,
+      loop_per_scenario_s=loop_per if loop_n else None,
+      speedup_vs_loop=loop_per / (run / args.batch) if loop_n else None,
       stage_s=split, traces=dict(traces),
       waypoints_mean=float(np.asarray(plan.waypoint_mask).sum(1).mean()),
       makespan_s_mean=float(np.mean(plan.makespan_s)),
-      waf_mean=float(np.mean(plan.waf)), cpu_count=os.cpu_count(),
-      tsp_threads=workers)
+      waf_mean=float(np.mean(plan.waf)))
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  common_args.workload(parser, batch=256, agents=50, size=200)
+  parser.add_argument("--unit-fov", type=int, default=5)
+  common_args.runs(parser, repeats=3)
+  parser.add_argument("--loop", type=int, default=8,
+                      help="scenarios planned one by one with plan() for the ratio")
+  parser.add_argument("--tsp-threads", type=int, default=None,
+                      help="threads running the TSP buckets (default: the planner's)")
+  parser.add_argument("--routing", choices=("paper", "minmax", "both"),
+                      default="paper", help="PlannerConfig.routing")
+  common_args.output(parser, "results/bench_plan.json")
+  args = parser.parse_args()
+
+  workers = (planner.default_tsp_workers() if args.tsp_threads is None
+             else args.tsp_threads)
+  rng = np.random.default_rng(args.seed)
+  scenarios = [make_scenario(rng, args.size, args.agents, args.unit_fov)
+               for _ in range(args.batch)]
+  batch = kctss_jax.stack(scenarios)
+  routings = ("paper", "minmax") if args.routing == "both" else (args.routing,)
+  results = [bench(args, scenarios, batch, PlannerConfig(routing=r), workers)
+             for r in routings]
+  peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+  result = dict(batch=args.batch, agents=args.agents, size=args.size,
+                unit_fov_cells=args.unit_fov, peak_rss_gb=peak_gb,
+                cpu_count=os.cpu_count(), tsp_threads=workers,
+                load_average=os.getloadavg()[0], **results[0])
+  if len(results) == 2:
+    result["minmax"] = results[1]
+    result["minmax_over_paper_run"] = results[1]["run_s"] / results[0]["run_s"]
+    result["minmax_over_paper_makespan"] = (results[1]["makespan_s_mean"]
+                                            / results[0]["makespan_s_mean"])
   print(json.dumps(result, indent=1))
   os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
   with open(args.out, "w") as f:

@@ -7,7 +7,8 @@ writes each entry through a temporary file and a rename, so several processes
 of one sweep can share the folder.
 
 Beside the compiled programs, `programs.stored_jit` keeps the traced
-programs (folder ``programs``) so a new process skips tracing as well.
+programs and their executables (folder ``programs``) so a new process skips
+tracing, lowering and the cache lookup as well.
 
 Environment:
   KCTSS_CACHE_DIR: the folder (default ``$XDG_CACHE_HOME/kctss_jax/xla``, else
@@ -86,14 +87,14 @@ def info(path: str | None = None) -> dict:
   """Describes the cache folder.
 
   Returns:
-    ``{"dir", "enabled", "entries", "programs", "bytes"}``: the folder,
-    whether JAX writes to it now, the number of compiled programs stored, the
-    number of traced programs kept beside them (`programs.stored_jit`), and
-    the bytes of both.
+    ``{"dir", "enabled", "entries", "programs", "executables", "bytes"}``:
+    the folder, whether JAX writes to it now, the number of compiled programs
+    stored, the numbers of traced programs and of their executables kept
+    beside them (`programs.stored_jit`), and the bytes of all.
   """
   path = os.path.abspath(path or jax.config.jax_compilation_cache_dir
                          or default_dir())
-  entries, traced, size = 0, 0, 0
+  entries, traced, executables, size = 0, 0, 0, 0
   if os.path.isdir(path):
     for root, _, files in os.walk(path):
       for name in files:
@@ -103,17 +104,19 @@ def info(path: str | None = None) -> dict:
           continue
         entries += name.endswith("-cache")  # JAX keeps a "-atime" file beside
         traced += name.endswith(programs.SUFFIX)
+        executables += name.endswith(programs.EXE_SUFFIX)
   return {"dir": path, "enabled": bool(jax.config.jax_compilation_cache_dir),
-          "entries": entries, "programs": traced, "bytes": size}
+          "entries": entries, "programs": traced, "executables": executables,
+          "bytes": size}
 
 
 def clear(path: str | None = None) -> int:
   """Removes every entry of the cache folder; returns the number removed
-  (compiled and traced programs)."""
+  (compiled and traced programs, and their executables)."""
   path = os.path.abspath(path or jax.config.jax_compilation_cache_dir
                          or default_dir())
   found = info(path)
-  removed = found["entries"] + found["programs"]
+  removed = found["entries"] + found["programs"] + found["executables"]
   if os.path.isdir(path):
     shutil.rmtree(path, ignore_errors=True)
     os.makedirs(path, exist_ok=True)

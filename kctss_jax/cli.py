@@ -276,16 +276,20 @@ def _add_sweep_parser(sub):
 
 
 def summary_rows(batch, plan_) -> list[dict]:
+  # Read each field back once (indexing a device array per row would compile
+  # a slicing program per shape).
+  agent_mask, free = np.asarray(batch.agent_mask), np.asarray(batch.free)
+  waypoints = np.asarray(plan_.waypoint_mask).sum(axis=1)
+  makespan, waf = np.asarray(plan_.makespan_s), np.asarray(plan_.waf)
+  length, rev = np.asarray(plan_.route_length_m), np.asarray(plan_.reversed_route)
   rows = []
-  for i in range(np.shape(batch.free)[0]):
-    live = np.asarray(batch.agent_mask[i])
+  for i in range(free.shape[0]):
+    live = agent_mask[i]
     rows.append(dict(
-        scenario=i, agents=int(live.sum()),
-        free_cells=int(np.asarray(batch.free[i]).sum()),
-        waypoints=int(np.asarray(plan_.waypoint_mask[i]).sum()),
-        makespan_s=float(plan_.makespan_s[i]), waf=float(plan_.waf[i]),
-        longest_route_m=float(np.max(np.asarray(plan_.route_length_m[i])[live])),
-        reversed=int(np.asarray(plan_.reversed_route[i]).sum())))
+        scenario=i, agents=int(live.sum()), free_cells=int(free[i].sum()),
+        waypoints=int(waypoints[i]), makespan_s=float(makespan[i]),
+        waf=float(waf[i]), longest_route_m=float(np.max(length[i][live])),
+        reversed=int(rev[i].sum())))
   return rows
 
 
@@ -485,6 +489,7 @@ def run_cache(args) -> int:
     result = cache.info()
     text = (f"dir: {result['dir']}\nenabled: {'yes' if result['enabled'] else 'no'}"
             f"\nentries: {result['entries']}\nprograms: {result['programs']}"
+            f"\nexecutables: {result['executables']}"
             f"\nsize: "
             f"{result['bytes'] / 2 ** 20:.1f} MiB")
   print(json.dumps(result, indent=1) if args.cache_json else text)

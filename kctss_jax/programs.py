@@ -8,8 +8,13 @@ lowered program (a `jax.export` serialisation) in the ``programs`` folder of
 the compilation cache, keyed by the function, its static arguments, the
 structure, shapes and dtypes of its inputs, the package's sources, JAX's
 version and the JAX settings that change tracing. A process that finds the
-program calls it without running the Python function; the compiled
-executable then comes from the compilation cache as before.
+program calls it without running the Python function. Beside each program
+its compiled executable is kept (``.jaxexe``, keyed also by the machine's
+CPU) when this process compiled it, so a call whose inputs sit on the
+default device loads it directly: no lowering, no compilation-cache lookup.
+Other calls (inputs sharded over several devices), and programs whose
+executable came from the compilation cache, compile through that cache as
+before.
 
 Calls inside another trace (a caller's `jax.jit` or `vmap`), calls while the
 compilation cache is off (``KCTSS_CACHE=0``) or the programs folder is
@@ -27,19 +32,25 @@ import hashlib
 import inspect
 import os
 import pickle
+import platform
 import logging
 import threading
 import weakref
 
 import jax
 from jax import export as jax_export
+from jax.experimental import serialize_executable
+
 
 from kctss_jax import durable
 
 FOLDER = "programs"
 _OFF = ("0", "off", "false", "no")
 SUFFIX = ".jaxprog"
+EXE_SUFFIX = ".jaxexe"
 _FORMAT = b"kctss-program-1\n"
+_EXE_FORMAT = b"kctss-executable-1\n"
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"   # JAX's monitoring event
 # The folder is trimmed (oldest first) beyond this size.
 _MAX_BYTES = 1 * 2**30
 # JAX settings that change what a Python function traces to.
@@ -48,7 +59,7 @@ _TRACE_FLAGS = ("jax_enable_x64", "jax_default_prng_impl",
                 "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion")
 _LOG = logging.getLogger(__name__)
 _ALL = weakref.WeakSet()  # every StoredFunction, for `forget`
-_counts = {"traced": 0, "loaded": 0}
+_counts = {"traced": 0, "loaded": 0, "executables": 0}
 _counts_lock = threading.Lock()
 
 
@@ -83,6 +94,35 @@ def _environment() -> str:
                    f"devices={jax.device_count()}", *flags])
 
 
+@functools.lru_cache(maxsize=1)
+def _machine() -> str:
+  """The CPU an executable was compiled for (model and instruction sets)."""
+  text = ""
+  try:
+    with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+      for line in f:
+        if line.startswith(("model name", "flags", "Features")):
+          text += line
+          if line.startswith(("flags", "Features")):
+            break
+  except OSError:
+    pass
+  devices = jax.devices()
+  return "|".join([platform.machine(), platform.processor(), text,
+                   devices[0].platform, devices[0].device_kind])
+
+
+def _default_device_only(leaves) -> bool:
+  """True when no input is a jax array placed other than on the default device."""
+  default = jax.devices()[0]
+  for leaf in leaves:
+    if isinstance(leaf, jax.Array):
+      devices = leaf.sharding.device_set
+      if len(devices) != 1 or default not in devices:
+        return False
+  return True
+
+
 def _spec(leaf) -> jax.ShapeDtypeStruct:
   """Shape, dtype and weak type of an input leaf (what a program is traced for)."""
   aval = jax.typeof(leaf)
@@ -95,7 +135,8 @@ def _spec_text(spec: jax.ShapeDtypeStruct) -> str:
 
 
 def counts() -> dict:
-  """Programs traced (and stored) and programs loaded from disk so far."""
+  """Programs traced (and stored), programs loaded from disk and compiled
+  executables loaded from disk so far."""
   with _counts_lock:
     return dict(_counts)
 
@@ -145,8 +186,11 @@ class StoredFunction:
       runner = self._runner(place, mem_key, specs, in_tree, static)
     if runner is False:
       return self._jitted(*args, **kwargs)
-    call, out_tree = runner
-    return jax.tree_util.tree_unflatten(out_tree, call(*leaves))
+    if _default_device_only(leaves):
+      call = runner.executable(specs)
+    else:
+      call = runner.jitted()
+    return jax.tree_util.tree_unflatten(runner.out_tree, call(*leaves))
 
   def _runner(self, place, mem_key, specs, in_tree, static):
     with self._lock:
@@ -194,7 +238,7 @@ class StoredFunction:
       _trim(os.path.dirname(path))
     except OSError:  # an unwritable cache: the program still runs
       pass
-    return jax.jit(exported.call), out_trees[-1]
+    return _Runner(path, exported, out_trees[-1])
 
 
 def forget() -> None:
@@ -225,14 +269,111 @@ def _load(path: str):
       pass
     return None
   _count("loaded")
-  return jax.jit(exported.call), out_tree
+  return _Runner(path, exported, out_tree)
+
+
+class _Runner:
+  """One stored program: its jitted call, and its compiled executable."""
+
+  def __init__(self, path: str, exported, out_tree):
+    self.path = path
+    self.out_tree = out_tree
+    self._exported = exported
+    self._jitted = None
+    self._executable = None
+    self._lock = threading.Lock()
+
+  def jitted(self):
+    """`jax.jit` of the program (compiles through the compilation cache)."""
+    if self._jitted is None:
+      self._jitted = jax.jit(self._exported.call)
+    return self._jitted
+
+  def executable(self, specs):
+    """The program compiled for inputs on the default device.
+
+    Loaded from the ``.jaxexe`` file beside the program when it is there and
+    was compiled on this machine's CPU; else compiled (through the
+    compilation cache) and stored there.
+    """
+    if self._executable is not None:
+      return self._executable
+    with self._lock:
+      if self._executable is None:
+        path = self.path[:-len(SUFFIX)] + EXE_SUFFIX
+        compiled = _load_executable(path)
+        if compiled is None:
+          _watch.active, _watch.hit = True, False
+          try:
+            compiled = self.jitted().lower(*specs).compile()
+          finally:
+            _watch.active = False
+          # An executable read back from the compilation cache serialises
+          # without its code (it fails to run once loaded): only one compiled
+          # here is kept.
+          if not _watch.hit:
+            _store_executable(path, compiled)
+        self._executable = compiled
+    return self._executable
+
+
+_watch = threading.local()   # this thread's compile: did it hit the cache?
+
+
+def _on_event(event: str, **_) -> None:
+  if event == _CACHE_HIT and getattr(_watch, "active", False):
+    _watch.hit = True
+
+
+jax.monitoring.register_event_listener(_on_event)
+
+
+def _machine_digest() -> bytes:
+  return hashlib.sha256(_machine().encode()).digest()
+
+
+def _load_executable(path: str):
+  """The executable stored at ``path`` for this CPU, or None."""
+  try:
+    with open(path, "rb") as f:
+      data = f.read()
+  except OSError:
+    return None
+  head = _EXE_FORMAT + _machine_digest()
+  if not data.startswith(head):
+    return None                   # another machine's (or format's): compile
+  try:
+    blob, in_tree, out_tree = pickle.loads(data[len(head):])
+    compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
+  except Exception:  # noqa: BLE001 (a damaged entry is compiled again)
+    try:
+      os.remove(path)
+    except OSError:
+      pass
+    return None
+  _count("executables")
+  return compiled
+
+
+def _store_executable(path: str, compiled) -> None:
+  """Writes ``compiled`` beside its program (skipped where not serialisable)."""
+  try:
+    blob, in_tree, out_tree = serialize_executable.serialize(compiled)
+    data = pickle.dumps((blob, in_tree, out_tree))
+  except Exception:  # noqa: BLE001 (a backend without serialisation)
+    return
+  try:
+    durable.atomic_write(path, _EXE_FORMAT + _machine_digest() + data)
+    _trim(os.path.dirname(path))
+  except OSError:
+    pass
 
 
 def _trim(place: str) -> None:
   """Removes the oldest stored programs beyond `_MAX_BYTES`."""
   entries = []
   for name in os.listdir(place):
-    if name.endswith(SUFFIX):
+    if name.endswith((SUFFIX, EXE_SUFFIX)):
       path = os.path.join(place, name)
       try:
         st = os.stat(path)

@@ -209,17 +209,19 @@ def test_cache_info_and_clear(tmp_path, monkeypatch, capsys):
   (folder / "sub" / "b-cache").write_bytes(b"678")
   (folder / "programs").mkdir()
   (folder / "programs" / "c.jaxprog").write_bytes(b"9")
+  (folder / "programs" / "c.jaxexe").write_bytes(b"")
   real_info, real_clear = cache.info, cache.clear
   monkeypatch.setattr(cache, "info", lambda path=None: real_info(str(folder)))
   monkeypatch.setattr(cache, "clear", lambda path=None: real_clear(str(folder)))
   assert cli.main(["cache", "info", "--json"]) == 0
   info = json.loads(capsys.readouterr().out)
   assert info["dir"] == str(folder) and info["entries"] == 2 and info["bytes"] == 10
-  assert info["programs"] == 1
+  assert info["programs"] == 1 and info["executables"] == 1
   assert cli.main(["cache", "info"]) == 0
-  assert f"dir: {folder}" in capsys.readouterr().out
+  text = capsys.readouterr().out
+  assert f"dir: {folder}" in text and "executables: 1" in text
   assert cli.main(["cache", "clear"]) == 0
-  assert capsys.readouterr().out.strip() == f"removed 3 entries from {folder}"
+  assert capsys.readouterr().out.strip() == f"removed 4 entries from {folder}"
   assert folder.is_dir() and not list(folder.iterdir())
 
 

@@ -1,5 +1,6 @@
 """Traced programs kept on disk: the same results, loaded instead of traced."""
 import os
+import time
 
 import chex
 import jax
@@ -94,13 +95,73 @@ def test_a_damaged_program_is_traced_again(folder):
   stored = programs.stored_jit(_noisy_sum, static_argnames="power")
   pair = _Pair(x=jnp.ones(3), key=jax.random.key(2))
   want = stored(pair, 1.5, power=2)
-  (path,) = [folder / n for n in os.listdir(folder)]
+  (path,) = [folder / n for n in os.listdir(folder) if n.endswith(programs.SUFFIX)]
   path.write_bytes(path.read_bytes()[:40])
   programs.forget()
   traced = programs.counts()["traced"]
   assert _same(stored(pair, 1.5, power=2), want)
   assert programs.counts()["traced"] == traced + 1
   assert path.stat().st_size > 40
+
+
+def _shifted(pair, scale, *, offset):
+  return _Pair(x=jnp.cumsum(pair.x) * scale + offset + jax.random.uniform(
+      pair.key, pair.x.shape), key=jax.random.split(pair.key)[0])
+
+
+def _unseen_offset() -> float:
+  """A constant no earlier run compiled (so the compilation cache misses)."""
+  return float(time.time_ns() % 10**9)
+
+
+def test_executable_is_stored_and_loaded_for_this_machine_only(folder, monkeypatch):
+  stored = programs.stored_jit(_shifted, static_argnames="offset")
+  pair = _Pair(x=jnp.arange(5.0), key=jax.random.key(4))
+  offset = _unseen_offset()
+  want = stored(pair, 2.0, offset=offset)
+  assert _same(want, jax.jit(_shifted, static_argnames="offset")(pair, 2.0, offset=offset))
+  (exe,) = [folder / n for n in os.listdir(folder) if n.endswith(programs.EXE_SUFFIX)]
+  programs.forget()
+  loaded = programs.counts()["executables"]
+  assert _same(stored(pair, 2.0, offset=offset), want)
+  assert programs.counts()["executables"] == loaded + 1
+  # A damaged executable is dropped and the program compiled again.
+  damaged = exe.read_bytes()[:60]
+  exe.write_bytes(damaged)
+  programs.forget()
+  assert _same(stored(pair, 2.0, offset=offset), want)
+  assert programs.counts()["executables"] == loaded + 1
+  assert not exe.exists() or exe.read_bytes() != damaged
+  # Another CPU's executable is not loaded.
+  monkeypatch.setattr(programs, "_machine", lambda: "another cpu")
+  programs.forget()
+  assert _same(stored(pair, 2.0, offset=offset), want)
+  assert programs.counts()["executables"] == loaded + 1
+
+
+def test_no_executable_kept_from_a_compilation_cache_hit(folder, tmp_path_factory):
+  if not jax.config.jax_compilation_cache_dir:
+    pytest.skip("the compilation cache is off")
+  previous = jax.config.jax_persistent_cache_min_compile_time_secs
+  jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+  try:
+    stored = programs.stored_jit(_shifted, static_argnames="offset")
+    pair = _Pair(x=jnp.arange(4.0), key=jax.random.key(1))
+    offset = _unseen_offset()
+    want = stored(pair, 3.0, offset=offset)    # compiled here: kept
+    assert [n for n in os.listdir(folder) if n.endswith(programs.EXE_SUFFIX)]
+    other = tmp_path_factory.mktemp("other")
+    programs.folder = lambda: str(other)       # restored by the fixture's monkeypatch
+    programs.forget()
+    again = stored(pair, 3.0, offset=offset)   # traced again, compiled from the cache
+  finally:
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
+  assert _same(again, want)
+  names = os.listdir(other)
+  assert any(n.endswith(programs.SUFFIX) for n in names)
+  assert not any(n.endswith(programs.EXE_SUFFIX) for n in names)
+  programs.forget()
+  assert _same(stored(pair, 3.0, offset=offset), want)
 
 
 def test_named_parameters_only():
