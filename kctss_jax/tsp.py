@@ -199,6 +199,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     the move packed by `_pack`.
   """
   size = t.shape[0]
+  field = _field(size)
   at = lambda p: t[jnp.clip(p, 0, size - 1)]
   cost = lambda u, v: w[u, v]
   edge = lambda p: cost(at(p), at(p + 1))   # edge p: positions p, p + 1
@@ -221,7 +222,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     q = jnp.maximum(*ends)
     ok = (p >= 0) & (p < q) & (q <= n - 1)
     deltas.append(jnp.where(ok, w_ac + other - e_a - e_b, _INF))
-    codes.append(_pack(0, p, q, 0, 0))
+    codes.append(_pack(0, p, q, 0, 0, field))
   # Or-opt: segment i .. i + L - 1 moves into edge (j, j + 1).
   for seg in _OR_LENGTHS:
     # Segment starting at x: first = t[x], last = t[x + L - 1].
@@ -246,7 +247,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
       ok = ((i >= 1) & (i + seg - 1 <= n - 1) & (j >= 0) & (j <= n - 1)
             & ((j <= i - 2) | (j >= i + seg)))
       deltas.append(jnp.where(ok, w_ac + tail_w - e_j - gain, _INF))
-      codes.append(_pack(1, i, j, seg, rev))
+      codes.append(_pack(1, i, j, seg, rev, field))
   delta = jnp.stack([jnp.broadcast_to(d, c.shape) for d in deltas], -1)
   code = jnp.stack([jnp.broadcast_to(cd, c.shape) for cd in codes], -1)
   delta, code = delta.reshape(-1), code.reshape(-1)
@@ -256,18 +257,46 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
   return lowest, code[jnp.minimum(flat, delta.shape[0] - 1)]
 
 
-_FIELD = 1 << 9   # positions fit 9 bits (M <= 512)
+# Width of a position field of a packed move: positions of a valid move are
+# below N (= M - 1), so 9 bits hold every instance of up to 512 nodes. Larger
+# instances widen the field to the next power of two; the code
+# ((kind * 4 + seg) * 2 + rev) < 16 times field^2 fits an int32 up to
+# field 2^13, so instances of up to `MAX_NODES` nodes.
+_MIN_FIELD = 1 << 9
+MAX_NODES = 1 << 13
 
 
-def _pack(kind, i, j, seg, rev):
-  """One int32 naming a move: kind 0 = 2-opt (i, j) = (p, q), 1 = Or-opt."""
-  return (((kind * 4 + seg) * 2 + rev) * _FIELD + i) * _FIELD + j
+def _field(size: int) -> int:
+  """Static position field width for a working matrix of side ``size`` = M.
+
+  Args:
+    size: M = N + 1, the working matrix side.
+
+  Returns:
+    512 for N <= 512 (the program of those sizes is unchanged), else the
+    smallest power of two >= N.
+
+  Raises:
+    ValueError: for N > `MAX_NODES` (the packed move would overflow int32).
+  """
+  nodes = size - 1
+  if nodes > MAX_NODES:
+    raise ValueError(f"dist: at most {MAX_NODES} nodes per instance, got {nodes}")
+  return max(_MIN_FIELD, 1 << max(0, (nodes - 1).bit_length()))
 
 
-def _unpack(code):
-  j = code % _FIELD
-  i = (code // _FIELD) % _FIELD
-  rest = code // (_FIELD * _FIELD)
+def _pack(kind, i, j, seg, rev, field: int = _MIN_FIELD):
+  """One int32 naming a move: kind 0 = 2-opt (i, j) = (p, q), 1 = Or-opt.
+
+  ``field`` (static, from `_field`) is the width of the position fields.
+  """
+  return (((kind * 4 + seg) * 2 + rev) * field + i) * field + j
+
+
+def _unpack(code, field: int = _MIN_FIELD):
+  j = code % field
+  i = (code // field) % field
+  rest = code // (field * field)
   return rest // 8, i, j, (rest // 2) % 4, rest % 2
 
 
@@ -314,7 +343,7 @@ def _search_step(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
   any_active = active[node]
   delta, code = _node_move(w, nbr, t, pos, pos[node], n)
   improved = any_active & (delta < -tol)
-  kind, i, j, seg, rev = _unpack(code)
+  kind, i, j, seg, rev = _unpack(code, _field(size))
   src = jnp.where(improved, _move_source(kind, i, j, seg, rev, size), idx)
   # The reverse move maps new positions back: its source is the inverse.
   back_i = jnp.where(kind == 0, i, jnp.where(j > i, j - seg + 1, j + 1))

@@ -318,3 +318,121 @@ def test_improve_same_alone_and_padded():
   out, _ = tsp.improve(big, big_mask, big_tours.astype(np.int32))
   np.testing.assert_array_equal(np.asarray(out[1][:nodes]), place[np.asarray(alone[0])])
   assert (np.asarray(out[1][nodes:]) == -1).all()
+
+
+def test_move_field_width_follows_the_static_size():
+  # Up to 512 nodes the packed moves keep their 9-bit fields (the traced
+  # program of those sizes is unchanged); above, the next power of two.
+  assert tsp._field(2) == 512 and tsp._field(513) == 512
+  assert tsp._field(514) == 1024 and tsp._field(1025) == 1024
+  assert tsp._field(1026) == 2048
+  assert tsp._field(tsp.MAX_NODES + 1) == tsp.MAX_NODES
+  # The largest code of the widest field (Or-opt of 3, reversed, at the last
+  # positions) fits an int32, and unpacks to its fields.
+  field = tsp._field(tsp.MAX_NODES + 1)
+  code = tsp._pack(np.int32(1), np.int32(field - 1), np.int32(field - 2),
+                   np.int32(3), np.int32(1), field)
+  assert 0 < int(code) < 2**31 - 1
+  assert [int(v) for v in tsp._unpack(code, field)] == [1, field - 1,
+                                                        field - 2, 3, 1]
+  with pytest.raises(ValueError, match="at most"):
+    tsp._field(tsp.MAX_NODES + 2)
+
+
+def _nearest_neighbour_tour(dist):
+  """Greedy tour from node 0 over every node, in plain numpy."""
+  nodes = dist.shape[0]
+  seen = np.zeros(nodes, bool)
+  tour, cur = [0], 0
+  seen[0] = True
+  for _ in range(nodes - 1):
+    cur = int(np.argmin(np.where(seen, np.inf, dist[cur])))
+    seen[cur] = True
+    tour.append(cur)
+  return np.asarray(tour, np.int32)
+
+
+def _best_candidate_gain(dist, tour, objective, neighbours):
+  """Largest gain of any 2-opt or Or-opt move `improve` examines (numpy).
+
+  The tour (all nodes valid, node 0 first) gets a fixed tail slot E after
+  its last node: reaching E costs 0 ("path") or the edge back to node 0
+  ("cycle"). A move is examined when one of its new edges joins a node to
+  one of its ``neighbours`` nearest (ties to the lower index; E counts as a
+  neighbour, E itself has none). Returns the largest length decrease over
+  those moves.
+  """
+  n = len(tour)
+  d = np.zeros((n + 1, n + 1))
+  d[:n, :n] = dist
+  if objective == "cycle":
+    d[:n, n] = d[n, :n] = dist[:, 0]
+  t = np.concatenate([tour, [n]])
+  near = np.zeros((n + 1, n + 1), bool)
+  for a in range(n):
+    row = np.where(np.arange(n + 1) == a, np.inf, d[a])
+    near[a, np.argsort(row, kind="stable")[:neighbours]] = True
+  best = -np.inf
+  p, q = np.triu_indices(n, 1)        # 2-opt: reverse p + 1 .. q
+  a, b, c, e = t[p], t[p + 1], t[q], t[q + 1]
+  seen = near[a, c] | near[c, a] | near[b, e] | near[e, b]
+  gain = d[a, b] + d[c, e] - d[a, c] - d[b, e]
+  best = max(best, gain[seen].max(initial=-np.inf))
+  for seg in (1, 2, 3):               # Or-opt: t[i .. i + seg - 1] into (j, j + 1)
+    i, j = np.meshgrid(np.arange(1, n - seg + 1), np.arange(n), indexing="ij")
+    ok = (j <= i - 2) | (j >= i + seg)
+    i, j = i[ok], j[ok]
+    first, last = t[i], t[i + seg - 1]
+    out = d[t[i - 1], first] + d[last, t[i + seg]] - d[t[i - 1], t[i + seg]]
+    for x1, x2 in ((first, last), (last, first)):
+      seen = near[x1, t[j]] | near[x2, t[j + 1]]
+      into = d[t[j], x1] + d[x2, t[j + 1]] - d[t[j], t[j + 1]]
+      best = max(best, (out - into)[seen].max(initial=-np.inf))
+  return best
+
+
+@pytest.mark.parametrize("objective", ["path", "cycle"])
+def test_improve_long_tour_reaches_a_local_optimum(objective):
+  # 700 nodes: wider packed-move fields (1024) than any tour up to 512.
+  rng = np.random.default_rng(21)
+  nodes = 700
+  dist = random_instances(rng, 1, nodes)
+  mask = np.ones((1, nodes), bool)
+  start = _nearest_neighbour_tour(dist[0])[None]
+  # Don't-look bits may stop a run short of a local optimum (a node's
+  # moves also depend on edges next to its neighbours); a call that changes
+  # nothing examined every node's moves on one tour, so its result is one.
+  tours = start
+  for _ in range(8):
+    out, lengths = tsp.improve(dist, mask, tours, steps_per_node=64,
+                               objective=objective)
+    if (np.asarray(out) == np.asarray(tours)).all():
+      break
+    tours = out
+  tour = np.asarray(out)[0]
+  np.testing.assert_array_equal(tour, np.asarray(tours)[0])   # a fixed point
+  check_tour(tour, mask[0])
+  before = reference_length(dist[0], start[0], objective)
+  after = reference_length(dist[0], tour, objective)
+  np.testing.assert_allclose(lengths[0], after, rtol=1e-5)
+  assert after < before - 1e-3   # the greedy tour of 700 points is improvable
+  tol = tsp._REL_TOL * float(dist.max())
+  gain = _best_candidate_gain(dist[0], tour, objective, 8)
+  assert gain <= 2 * tol + 1e-6, gain
+
+
+@pytest.mark.parametrize("nodes", [700, 1100])
+def test_improve_long_random_tour_never_lengthens(nodes):
+  rng = np.random.default_rng(nodes)
+  dist = random_instances(rng, 2, nodes)
+  mask = random_masks(rng, 2, nodes)
+  given_tours = _random_tours(rng, mask)
+  tours, lengths = tsp.improve(dist, mask, given_tours, steps_per_node=4)
+  tours = np.asarray(tours)
+  for b in range(2):
+    check_tour(tours[b], mask[b])
+    count = mask[b].sum()
+    before = reference_length(dist[b], given_tours[b][:count], "path")
+    after = reference_length(dist[b], tours[b][:count], "path")
+    np.testing.assert_allclose(lengths[b], after, rtol=1e-4)
+    assert after < 0.5 * before   # a random order of hundreds is far off
