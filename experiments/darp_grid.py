@@ -28,13 +28,14 @@ Usage (from the project root; PYTHONPATH=. makes the checkout's own package
 the one imported, in this process and in every run's process):
   PYTHONPATH=. python experiments/darp_grid.py --list
   PYTHONPATH=. python experiments/darp_grid.py [--settings 0,1] [--modes paper,minmax,core]
-      [--timeout 300] [--json results/darp_grid.json]
+      [--timeout 300] [--cold] [--json results/darp_grid.json]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -102,7 +103,7 @@ def _grid_steps(free: np.ndarray, sources_rc: np.ndarray) -> np.ndarray:
   return shortest_path(graph, directed=False, unweighted=True, indices=src)
 
 
-def run_planner(g, mode: str, key: int):
+def run_planner(g, mode: str, key: int, warm: bool = True):
   import jax  # pylint: disable=g-import-not-at-top
   from kctss_jax import planner, scenario  # pylint: disable=g-import-not-at-top
   from kctss_jax.types import PlannerConfig  # pylint: disable=g-import-not-at-top
@@ -115,18 +116,20 @@ def run_planner(g, mode: str, key: int):
   plan = planner.plan_batch(batch, jax.random.key(key), config)
   span = float(np.asarray(plan.makespan_s)[0])
   first = time.perf_counter() - t0
-  t0 = time.perf_counter()
-  plan = planner.plan_batch(batch, jax.random.key(key), config)
-  np.asarray(plan.makespan_s)
-  warm = time.perf_counter() - t0
-  wp = int(np.asarray(plan.waypoint_mask)[0].sum())
-  return dict(makespan_steps=span, waypoints=wp, first_call_s=first,
-              warm_s=warm)
+  row = dict(makespan_steps=span, first_call_s=first,
+             waypoints=int(np.asarray(plan.waypoint_mask)[0].sum()))
+  if warm:
+    t0 = time.perf_counter()
+    plan = planner.plan_batch(batch, jax.random.key(key), config)
+    np.asarray(plan.makespan_s)
+    row["warm_s"] = time.perf_counter() - t0
+  return row
 
 
 def run_core(g, key: int):
   import jax  # pylint: disable=g-import-not-at-top
   from kctss_jax import routing  # pylint: disable=g-import-not-at-top
+  from kctss_jax.routing import validate  # pylint: disable=g-import-not-at-top
   free_sub = g["free_sub"]
   cells = np.argwhere(free_sub)                           # (N, 2) row, col
   pts = (cells[:, ::-1] + 0.5) * SUB
@@ -134,11 +137,10 @@ def run_core(g, key: int):
   speed = np.full((1, n), SPEED)
   sizes = dict(points=len(pts), travel_m_entries=(n + len(pts)) ** 2,
                travel_m_mib=4 * (n + len(pts)) ** 2 / 2**20)
-  # The size checks run before anything is built or traced: ask the API
-  # first, without the (large) travel matrix.
+  # The input checks run before the (large) travel matrix is built.
   try:
-    routing.solve(pts[None], g["starts_xy"][None], speed, jax.random.key(key),
-                  config=routing.RoutingConfig(rounds=0, restarts=1))
+    validate.check_inputs(pts[None], g["starts_xy"][None], speed, None, None,
+                          None)
   except ValueError as e:
     return dict(refused=str(e), **sizes)
   k_rc = np.floor(g["starts_xy"][:, ::-1] / SUB).astype(int)
@@ -147,16 +149,39 @@ def run_core(g, key: int):
   index = -np.ones(free_sub.shape, np.int64)
   index[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
   travel = steps[:, index[nodes[:, 0], nodes[:, 1]]] * SUB
-  config = routing.RoutingConfig(tsp_capacity=min(len(pts), 255))
+  config = routing.RoutingConfig()
   t0 = time.perf_counter()
   out = routing.solve(pts[None], g["starts_xy"][None], speed,
                       jax.random.key(key), travel_m=travel[None], config=config)
   span = float(out.makespan_s[0])
-  return dict(makespan_steps=span, first_call_s=time.perf_counter() - t0,
-              **sizes)
+  first = time.perf_counter() - t0
+  return dict(makespan_steps=span, first_call_s=first,
+              **_route_stats(out.routes[0], out.route_length_m[0], pts, travel,
+                             n), **sizes)
 
 
-def one(index: int, mode: str, seed: int, key: int) -> dict:
+def _route_stats(routes, length_m, pts, travel, k):
+  """Route sizes and how many of a route's hops are not one sub-cell step."""
+  routes = np.asarray(routes)
+  sizes, long_hops, excess = [], [], []
+  for a in range(routes.shape[0]):
+    r = routes[a][routes[a] >= 0]
+    sizes.append(int(len(r)))
+    if not len(r):
+      long_hops.append(0)
+      excess.append(0.0)
+      continue
+    nodes = np.concatenate([[a], k + r])
+    hops = travel[nodes[:-1], nodes[1:]]
+    long_hops.append(int(np.sum(hops[1:] > SUB + 1e-6)))
+    # Steps beyond one per point (the bound's count) of this route.
+    excess.append(float(np.asarray(length_m)[a] / SUB - len(r) + 1
+                        - hops[0] / SUB))
+  return dict(route_points=sizes, long_hops=long_hops,
+              extra_steps=excess)
+
+
+def one(index: int, mode: str, seed: int, key: int, warm: bool = True) -> dict:
   g = setting_grid(index, seed)
   row = dict(setting=index, map=g["map"], robots=g["robots"], mode=mode,
              free_cells=g["free_cells"], sub_cells=g["sub_cells"],
@@ -164,7 +189,8 @@ def one(index: int, mode: str, seed: int, key: int) -> dict:
   if mode == "core":
     row.update(run_core(g, key))
   else:
-    row.update(run_planner(g, mode, key))
+    row.update(run_planner(g, mode, key, warm))
+  row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
   if "makespan_steps" in row:
     row["ratio_to_bound"] = row["makespan_steps"] / g["bound_steps"]
   return row
@@ -180,11 +206,14 @@ def main(argv=None):
   parser.add_argument("--timeout", type=float, default=300.0,
                       help="seconds per (setting, mode) run")
   parser.add_argument("--json", default=None)
+  parser.add_argument("--cold", action="store_true",
+                      help="planner modes: one call (compile included), no warm repeat")
   parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
   args = parser.parse_args(argv)
   if args.one is not None:
     index, mode = args.one.split(":")
-    print("ROW " + json.dumps(one(int(index), mode, args.seed, args.key)),
+    print("ROW " + json.dumps(one(int(index), mode, args.seed, args.key,
+                                  not args.cold)),
           flush=True)
     return
   if args.list:
@@ -199,7 +228,7 @@ def main(argv=None):
     for mode in args.modes.split(","):
       cmd = [sys.executable, os.path.abspath(__file__), "--one",
              f"{index}:{mode}", "--seed", str(args.seed), "--key",
-             str(args.key)]
+             str(args.key)] + (["--cold"] if args.cold else [])
       t0 = time.perf_counter()
       try:
         proc = subprocess.run(cmd, capture_output=True, text=True,
@@ -222,7 +251,12 @@ def main(argv=None):
         what = (f"makespan {row['makespan_steps']:8.1f} steps  bound "
                 f"{row['bound_steps']:7.0f}  ratio {row['ratio_to_bound']:.3f}")
         if "warm_s" in row:
-          what += f"  warm {row['warm_s']:.1f} s (first call {row['first_call_s']:.1f} s)"
+          what += f"  warm {row['warm_s']:.1f} s"
+        what += (f"  first call {row['first_call_s']:.1f} s  peak "
+                 f"{row['peak_rss_mib']:.0f} MiB")
+        if "route_points" in row:
+          what += (f"  route points {row['route_points']} extra steps "
+                   f"{[round(x) for x in row['extra_steps']]}")
       elif "refused" in row:
         what = (f"refused ({row['points']} points, travel_m would be "
                 f"{row['travel_m_mib']:.0f} MiB): {row['refused']}")

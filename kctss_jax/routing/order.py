@@ -9,9 +9,13 @@ import jax.numpy as jnp
 from kctss_jax import tsp
 from kctss_jax.routing import links
 
-# Longest route (points) that is ordered: the TSP's 512 nodes, the start
-# included.
-MAX_ROUTE = 511
+# Longest route (points) that `tsp.improve` re-orders, the start included as
+# node 0: 4096 nodes. Its working matrices are (R + 1)^2 float32 per route
+# (64 MiB at 4096 nodes), a few of them per route at once.
+MAX_ROUTE = 4095
+# Longest route that the memetic GA (`tsp.solve`, ``config.ga_start``)
+# orders: its 512 nodes; a longer route keeps its start order there.
+MAX_GA_ROUTE = 511
 
 
 def _local(dist: jax.Array, routes: jax.Array):
@@ -42,8 +46,8 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     routes: (I, K, R) int32 routes.
     keys: (I, K) PRNG keys, one per route.
     config: `RoutingConfig` (static).
-    cap: static route capacity of the ordering (at most `MAX_ROUTE`); a
-      longer route keeps its order.
+    cap: static route capacity of the ordering (at most `MAX_ROUTE`, or
+      `MAX_GA_ROUTE` with ``full``); a longer route keeps its order.
     full: static; True orders from scratch with `tsp.solve` (the memetic
       GA), False improves the current order with `tsp.improve`.
 
@@ -51,7 +55,7 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     routes: (I, K, R) int32; lengths: (I, K) float32.
   """
   teams, k, r = routes.shape
-  cap = min(cap, r, MAX_ROUTE)
+  cap = min(cap, r, MAX_GA_ROUTE if full else MAX_ROUTE)
   fits = routes[:, :, min(cap, r - 1)] < 0 if cap < r else jnp.ones((teams, k), bool)
   head = jnp.where(fits[..., None], routes[:, :, :cap], -1)
   local, mask = jax.vmap(_local)(dist, head)

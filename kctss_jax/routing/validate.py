@@ -64,8 +64,8 @@ def check_inputs(points_xy, starts_xy, speed_mps, point_mask, agent_mask,
     fail("travel_m",
          f"must have shape {(batch, k + n, k + n)} (starts, then points), "
          f"got {shape(travel_m)}")
-  if n + 1 > 511:
-    fail("points_xy", f"at most 510 points per instance, got {n}")
+  # No limit on the number of points: a route longer than the ordering's
+  # capacity (`order.MAX_ROUTE`) keeps the order the moves give it.
   arrays = (points_xy, starts_xy, speed_mps, point_mask, agent_mask, travel_m)
   if not all(x is None or _concrete(x) for x in arrays):
     return

@@ -1,0 +1,125 @@
+"""Routes over 511 points: ordered by `tsp.improve` up to `order.MAX_ROUTE`.
+
+Plain numpy references: route lengths recomputed from the travel matrix, the
+index order of a route as the length it must beat, and routes longer than
+the ordering's capacity compared element by element with their input.
+"""
+import dataclasses
+
+import jax
+import numpy as np
+
+from kctss_jax import routing
+from kctss_jax.routing import order
+from kctss_jax.routing.types import RoutingConfig
+
+# Little effort: one round, one restart, two perturbations.
+_LIGHT = RoutingConfig(restarts=1, rounds=1, perturb=2)
+
+
+def _euclid(xy):
+  diff = xy[:, None, :] - xy[None, :, :]
+  return np.sqrt((diff**2).sum(-1))
+
+
+def _route_length(travel, k, agent, route):
+  """Open-path metres from the agent's start through its route (numpy)."""
+  nodes = np.concatenate([[agent], k + np.asarray(route)]).astype(int)
+  return float(travel[nodes[:-1], nodes[1:]].sum())
+
+
+def test_long_routes_are_ordered_and_lengths_match():
+  rng = np.random.default_rng(3)
+  n, k = 1200, 3
+  pts = rng.random((n, 2)) * 100.0
+  starts = rng.random((k, 2)) * 100.0
+  travel = _euclid(np.concatenate([starts, pts]))
+  speed = np.array([1.0, 1.5, 2.0])
+  out, start = routing.solve_with_start(
+      pts[None], starts[None], speed[None], jax.random.key(0),
+      travel_m=travel[None].astype(np.float32), config=_LIGHT)
+  routes = np.asarray(out.routes[0])
+  seen = np.concatenate([r[r >= 0] for r in routes])
+  np.testing.assert_array_equal(np.sort(seen), np.arange(n))
+  assert float(out.makespan_s[0]) <= float(start.makespan_s[0]) + 1e-3
+  longest = 0
+  for a in range(k):
+    r = routes[a][routes[a] >= 0]
+    longest = max(longest, len(r))
+    length = _route_length(travel, k, a, r)
+    np.testing.assert_allclose(out.route_length_m[0, a], length, rtol=1e-4)
+    np.testing.assert_allclose(out.route_time_s[0, a], length / speed[a],
+                               rtol=1e-4)
+    # The same points in index order (the order they had before any
+    # ordering) are several times longer than a 2-opt / Or-opt order.
+    assert length < 0.3 * _route_length(travel, k, a, np.sort(r))
+  assert longest > order.MAX_GA_ROUTE   # the case this file is about
+
+
+def test_a_single_route_of_600_points_is_ordered():
+  # 600 random points, one agent: before long routes were ordered, the
+  # route kept its index order (about 0.52 * 100 m per hop).
+  rng = np.random.default_rng(4)
+  n = 600
+  pts = rng.random((n, 2)) * 100.0
+  starts = np.zeros((1, 2))
+  out = routing.solve(pts[None], starts[None], np.ones((1, 1)),
+                      jax.random.key(1), config=_LIGHT)
+  route = np.asarray(out.routes[0, 0])
+  np.testing.assert_array_equal(np.sort(route), np.arange(n))
+  travel = _euclid(np.concatenate([starts, pts]))
+  length = _route_length(travel, 1, 0, route)
+  np.testing.assert_allclose(out.route_length_m[0, 0], length, rtol=1e-4)
+  # A 2-opt local optimum of 600 uniform points in a 100 m square is about
+  # 0.75 * sqrt(600 * 100^2) = 1840 m; the index order about 31000 m.
+  assert length < 2300.0
+
+
+def _team(rng, sizes, k):
+  """Travel (1, V, V), routes (1, K, N) of the given sizes in a random order."""
+  n = sum(sizes)
+  xy = rng.random((k + n, 2)) * 50.0
+  dist = _euclid(xy).astype(np.float32)
+  perm = rng.permutation(n)
+  routes = np.full((k, n), -1, np.int32)
+  at = 0
+  for a, size in enumerate(sizes):
+    routes[a, :size] = perm[at:at + size]
+    at += size
+  return dist[None], routes[None]
+
+
+def _lengths(dist, routes, k):
+  return [_route_length(dist[0], k, a, routes[0, a][routes[0, a] >= 0])
+          for a in range(routes.shape[1])]
+
+
+def test_routes_over_the_capacity_keep_their_order():
+  rng = np.random.default_rng(5)
+  dist, routes = _team(rng, [40, 300, 9], 3)
+  keys = jax.random.split(jax.random.key(2), 3)[None]
+  out, length = order.reorder(dist, routes, keys, _LIGHT, 255, False)
+  out = np.asarray(out)
+  np.testing.assert_array_equal(out[0, 1], routes[0, 1])   # 300 > 255 points
+  for a in (0, 2):                                          # reordered
+    np.testing.assert_array_equal(np.sort(out[0, a][out[0, a] >= 0]),
+                                  np.sort(routes[0, a][routes[0, a] >= 0]))
+  before, after = _lengths(dist, routes, 3), _lengths(dist, out, 3)
+  np.testing.assert_allclose(np.asarray(length[0]), after, rtol=1e-4)
+  assert after[0] < 0.6 * before[0]
+  assert after[2] <= before[2] + 1e-4
+  assert after[1] == before[1]
+
+
+def test_ga_start_orders_at_most_the_ga_capacity():
+  # With ``full`` (the GA start) a route over `order.MAX_GA_ROUTE` points
+  # keeps its order even when the capacity asked for is larger.
+  rng = np.random.default_rng(6)
+  dist, routes = _team(rng, [order.MAX_GA_ROUTE + 1, 30], 2)
+  keys = jax.random.split(jax.random.key(3), 2)[None]
+  config = dataclasses.replace(_LIGHT, ga_start=True)
+  out, _ = order.reorder(dist, routes, keys, config, 1023, True)
+  out = np.asarray(out)
+  np.testing.assert_array_equal(out[0, 0], routes[0, 0])
+  before, after = _lengths(dist, routes, 2), _lengths(dist, out, 2)
+  assert after[1] < 0.6 * before[1]
