@@ -9,7 +9,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from kctss_jax import routing
+from kctss_jax import routing, tsp
 from kctss_jax.routing import order
 from kctss_jax.routing.types import RoutingConfig
 
@@ -123,3 +123,46 @@ def test_ga_start_orders_at_most_the_ga_capacity():
   np.testing.assert_array_equal(out[0, 0], routes[0, 0])
   before, after = _lengths(dist, routes, 2), _lengths(dist, out, 2)
   assert after[1] < 0.6 * before[1]
+
+
+def _numpy_nearest(d, count):
+  """Greedy order from node 0 over nodes 0 .. count - 1 (ties to the lower)."""
+  seen = np.zeros(count, bool)
+  seen[0] = True
+  tour, cur = [0], 0
+  for _ in range(count - 1):
+    cur = int(np.argmin(np.where(seen, np.inf, d[cur, :count])))
+    seen[cur] = True
+    tour.append(cur)
+  return tour
+
+
+def test_nearest_order_matches_numpy_with_ties():
+  rng = np.random.default_rng(7)
+  size = 40
+  # Integer grid distances: many ties, broken towards the lower index.
+  xy = rng.integers(0, 6, (size, 2)).astype(np.float32)
+  d = np.abs(xy[:, None, :] - xy[None, :, :]).sum(-1)
+  for count in (1, 2, 17, size):
+    mask = np.arange(size) < count
+    tour = np.asarray(order._nearest(d, mask))
+    assert tour[:count].tolist() == _numpy_nearest(d, count)
+    assert (tour[count:] == -1).all()
+
+
+def test_long_route_starts_from_the_shorter_order():
+  # Over `order.MAX_GA_ROUTE` the search starts from the greedy order where
+  # that is shorter than the given one (here a random order), so it ends no
+  # longer than `tsp.improve` run from the greedy order itself.
+  rng = np.random.default_rng(8)
+  dist, routes = _team(rng, [600], 1)
+  keys = jax.random.split(jax.random.key(4), 1)[None]
+  out, length = order.reorder(dist, routes, keys, _LIGHT, 1023, False)
+  local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0, :, :1023])
+  nearest = order._nearest(local[0], mask[0])
+  ref, ref_len = tsp.improve(local, mask, nearest[None],
+                             steps_per_node=_LIGHT.improve_steps,
+                             neighbours=_LIGHT.tsp.neighbours)
+  np.testing.assert_allclose(float(length[0, 0]), float(ref_len[0]), rtol=1e-5)
+  after = _lengths(dist, np.asarray(out), 1)[0]
+  np.testing.assert_allclose(float(length[0, 0]), after, rtol=1e-4)

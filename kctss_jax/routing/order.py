@@ -35,6 +35,54 @@ def _local(dist: jax.Array, routes: jax.Array):
   return dist[safe[:, :, None], safe[:, None, :]], mask
 
 
+def _nearest(local: jax.Array, mask: jax.Array) -> jax.Array:
+  """Greedy nearest-neighbour order of one route's TSP instance.
+
+  Args:
+    local: (M, M) distances, node 0 the start, valid nodes first.
+    mask: (M,) bool valid nodes.
+
+  Returns:
+    (M,) int32 tour: node 0, then every valid node once (the nearest
+    unvisited one, ties to the lower index), then -1.
+  """
+  local, mask = jnp.asarray(local), jnp.asarray(mask, bool)
+  size = local.shape[0]
+  idx = jnp.arange(size)
+
+  def step(carry, _):
+    cur, seen = carry
+    row = jnp.where(seen | ~mask, jnp.inf, local[cur])
+    nxt = jnp.argmin(row).astype(jnp.int32)
+    ok = jnp.isfinite(row[nxt])
+    return (jnp.where(ok, nxt, cur), seen | (ok & (idx == nxt))), jnp.where(
+        ok, nxt, -1)
+
+  _, rest = jax.lax.scan(step, (jnp.int32(0), idx == 0), None,
+                         length=size - 1)
+  return jnp.concatenate([jnp.zeros((1,), jnp.int32), rest])
+
+
+def _start_tours(local, mask, given, objective: str, greedy: bool):
+  """The tour `tsp.improve` starts from: the given one, or with ``greedy``
+  the shorter of it and the nearest-neighbour tour (per route).
+
+  Args:
+    local: (I, M, M) distances; ``mask`` (I, M); ``given`` (I, M) tours.
+    objective: "path" or "cycle".
+    greedy: static.
+
+  Returns:
+    (I, M) int32 tours in `tsp.improve`'s form.
+  """
+  if not greedy:
+    return given
+  nearest = jax.vmap(_nearest)(local, mask)
+  old = tsp.tour_length(local, given, mask, objective)
+  new = tsp.tour_length(local, nearest, mask, objective)
+  return jnp.where((new < old)[:, None], nearest, given)
+
+
 def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
             config, cap: int, full: bool) -> tuple[jax.Array, jax.Array]:
   """Re-orders every route of a batch of teams in one TSP call.
@@ -49,7 +97,11 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     cap: static route capacity of the ordering (at most `MAX_ROUTE`, or
       `MAX_GA_ROUTE` with ``full``); a longer route keeps its order.
     full: static; True orders from scratch with `tsp.solve` (the memetic
-      GA), False improves the current order with `tsp.improve`.
+      GA), False improves the current order with `tsp.improve`; at a
+      capacity over `MAX_GA_ROUTE` it starts from the shorter of the current
+      order and the nearest-neighbour order (on grid regions of 500-1800
+      sub-cells the k-means start's index order ends 2-opt / Or-opt 1.3-6x
+      more steps above one step per point than the greedy order does).
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
@@ -67,6 +119,8 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     given = jnp.concatenate(
         [jnp.zeros((teams * k, 1), jnp.int32),
          jnp.where(flat(head) >= 0, jnp.arange(1, cap + 1), -1)], axis=1)
+    given = _start_tours(flat(local), flat(mask), given, config.objective,
+                         cap > MAX_GA_ROUTE)
     tours, _ = tsp.improve(flat(local), flat(mask), given,
                            steps_per_node=config.improve_steps,
                            objective=config.objective,
