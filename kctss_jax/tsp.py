@@ -670,7 +670,8 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
 
 def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
                  steps_per_node: int, objective: str,
-                 neighbours: int) -> jax.Array:
+                 neighbours: int, key=None, kicks_per_node: int = 0,
+                 kick_span: int = 8) -> jax.Array:
   """Local search from one given tour; see `improve`."""
   num_nodes = dist.shape[0]
   mask = mask.at[0].set(True)
@@ -689,38 +690,69 @@ def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
   nbr = _neighbours(w, n, min(neighbours, size - 1))
   limit = steps_per_node * n
 
-  def cond(state):
-    s, _, _, active = state
-    return (s < limit) & jnp.any(active)
+  def descend(t, pos, active, limit):
+    def cond(state):
+      s, _, _, active = state
+      return (s < limit) & jnp.any(active)
 
-  def body(state):
-    s, t, pos, active = state
-    t, pos, active = _search_step(w, nbr, t, pos, active, n, tol)
-    return s + 1, t, pos, active
+    def body(state):
+      s, t, pos, active = state
+      t, pos, active = _search_step(w, nbr, t, pos, active, n, tol)
+      return s + 1, t, pos, active
 
-  _, t, _, _ = jax.lax.while_loop(
-      cond, body, (jnp.int32(0), t, _inverse(t), idx < n))
+    _, t, _, _ = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), t, pos, active))
+    return t
+
+  t = descend(t, _inverse(t), idx < n, limit)
+  if kicks_per_node:
+    # Iterated local search: a double-bridge kick of the best tour, the
+    # search from the nodes on its new edges, kept where strictly shorter.
+    seed = counter_rng.seed_of(key)
+
+    def kick(i, t):
+      draws = counter_rng.uniform(seed, i, jnp.arange(3))
+      child = _double_bridge(draws, t, n, kick_span)
+      pos, active = _fresh(child, t, n)
+      child = descend(child, pos, active, _KICK_STEPS * kick_span)
+      better = _path_cost(w, child) < _path_cost(w, t) - tol
+      return jnp.where(better, child, t)
+
+    t = jax.lax.fori_loop(0, kicks_per_node * n, kick, t)
   nodes = order[jnp.minimum(t[:num_nodes], num_nodes - 1)]
   return jnp.where(idx[:num_nodes] < n, nodes, -1).astype(jnp.int32)
 
 
+# Search steps after one kick, per node of the kick's longest segment.
+_KICK_STEPS = 50
+
+
 def _improve(dist, mask, tours, steps_per_node: int, objective: str,
-             neighbours: int):
+             neighbours: int, keys=None, kicks_per_node: int = 0,
+             kick_span: int = 8):
   """`improve`'s traced body."""
   mask = jnp.asarray(mask, bool)
-  out = jax.vmap(lambda d, m, t: _improve_one(
-      d, m, t, steps_per_node, objective, neighbours))(dist, mask, tours)
+  if kicks_per_node:
+    out = jax.vmap(lambda d, m, t, k: _improve_one(
+        d, m, t, steps_per_node, objective, neighbours, k, kicks_per_node,
+        kick_span))(dist, mask, tours, keys)
+  else:
+    out = jax.vmap(lambda d, m, t: _improve_one(
+        d, m, t, steps_per_node, objective, neighbours))(dist, mask, tours)
   return out, tour_length(dist, out, mask.at[:, 0].set(True), objective)
 
 
 _improve_jit = jax.jit(_improve, static_argnames=(
-    "steps_per_node", "objective", "neighbours"))
+    "steps_per_node", "objective", "neighbours", "kicks_per_node",
+    "kick_span"))
 
 
 def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
             steps_per_node: int = 8,
             objective: Literal["path", "cycle"] = "path",
-            neighbours: int = 8) -> tuple[jax.Array, jax.Array]:
+            neighbours: int = 8, keys: jax.Array | None = None,
+            kicks_per_node: int = 0,
+            kick_span: int = 8) -> tuple[jax.Array, jax.Array]:
   """Improves given tours by 2-opt and Or-opt moves to a local optimum.
 
   The local search of `solve` alone (no population, no restarts), started
@@ -728,6 +760,10 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
   after a few points moved in or out. Never returns a longer tour (a move
   is taken only when it gains). Works in the compact order of the valid
   nodes, so a tour gives the same result alone or inside a padded batch.
+  With ``kicks_per_node`` it goes on as an iterated local search:
+  ``kicks_per_node * n`` double-bridge kicks (two adjacent segments of at
+  most ``kick_span`` nodes swapped, drawn from the instance's key), each
+  searched from the nodes on its new edges and kept where shorter.
 
   Args:
     dist: (B, N, N) float32 symmetric non-negative distances.
@@ -739,6 +775,10 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
       at a local optimum.
     objective: "path" (open path from node 0) or "cycle" (closed tour).
     neighbours: candidate list length of the moves.
+    keys: (B,) PRNG keys of the kicks; needed where ``kicks_per_node`` > 0.
+    kicks_per_node: static kicks per valid node; 0 (the default): the
+      local search alone.
+    kick_span: static longest kicked segment.
 
   Returns:
     tours: (B, N) int32 in the same form; length: (B,) float32 objective
@@ -746,10 +786,16 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
   """
   dist, mask = jnp.asarray(dist), jnp.asarray(mask, bool)
   tours = jnp.asarray(tours, jnp.int32)
-  if _traced(dist, mask, tours):
-    return _improve(dist, mask, tours, steps_per_node, objective, neighbours)
+  if kicks_per_node and keys is None:
+    raise ValueError("keys: needed for kicks_per_node > 0")
+  if not kicks_per_node:
+    keys = None
+  if _traced(dist, mask, tours, *(() if keys is None else (keys,))):
+    return _improve(dist, mask, tours, steps_per_node, objective, neighbours,
+                    keys, kicks_per_node, kick_span)
   return _improve_jit(dist, mask, tours, steps_per_node=steps_per_node,
-                      objective=objective, neighbours=neighbours)
+                      objective=objective, neighbours=neighbours, keys=keys,
+                      kicks_per_node=kicks_per_node, kick_span=kick_span)
 
 
 def default_config(n: int, objective: Literal["path", "cycle"] = "path"

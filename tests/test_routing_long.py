@@ -151,18 +151,21 @@ def test_nearest_order_matches_numpy_with_ties():
 
 
 def test_long_route_starts_from_the_shorter_order():
-  # Over `order.MAX_GA_ROUTE` the search starts from the greedy order where
-  # that is shorter than the given one (here a random order), so it ends no
-  # longer than `tsp.improve` run from the greedy order itself.
+  # Over `order.GREEDY_FROM` the search starts from the greedy order where
+  # that is shorter than the given one (here a random order) and kicks it:
+  # the result is `tsp.improve`'s from the greedy order with the same kicks.
   rng = np.random.default_rng(8)
   dist, routes = _team(rng, [600], 1)
   keys = jax.random.split(jax.random.key(4), 1)[None]
   out, length = order.reorder(dist, routes, keys, _LIGHT, 1023, False)
   local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0, :, :1023])
   nearest = order._nearest(local[0], mask[0])
-  ref, ref_len = tsp.improve(local, mask, nearest[None],
-                             steps_per_node=_LIGHT.improve_steps,
-                             neighbours=_LIGHT.tsp.neighbours)
+  search = dict(steps_per_node=_LIGHT.improve_steps,
+                neighbours=_LIGHT.tsp.neighbours)
+  _, plain_len = tsp.improve(local, mask, nearest[None], **search)
+  _, ref_len = tsp.improve(local, mask, nearest[None], keys=keys[0],
+                           kicks_per_node=order.KICKS_PER_POINT, **search)
   np.testing.assert_allclose(float(length[0, 0]), float(ref_len[0]), rtol=1e-5)
+  assert float(ref_len[0]) <= float(plain_len[0]) + 1e-4
   after = _lengths(dist, np.asarray(out), 1)[0]
   np.testing.assert_allclose(float(length[0, 0]), after, rtol=1e-4)

@@ -436,3 +436,39 @@ def test_improve_long_random_tour_never_lengthens(nodes):
     after = reference_length(dist[b], tours[b][:count], "path")
     np.testing.assert_allclose(lengths[b], after, rtol=1e-4)
     assert after < 0.5 * before   # a random order of hundreds is far off
+
+
+def test_improve_with_kicks_never_longer_and_same_alone_and_padded():
+  rng = np.random.default_rng(31)
+  batch, nodes, padded = 4, 60, 80
+  dists = random_instances(rng, batch, nodes)
+  masks = np.ones((batch, nodes), bool)
+  tours = _random_tours(rng, masks)
+  keys = jax.random.split(jax.random.key(5), batch)
+  _, plain_len = tsp.improve(dists, masks, tours)
+  kicked, kicked_len = tsp.improve(dists, masks, tours, keys=keys,
+                                   kicks_per_node=4)
+  for b in range(batch):
+    check_tour(np.asarray(kicked[b]), masks[b])
+    np.testing.assert_allclose(
+        kicked_len[b], reference_length(dists[b], np.asarray(kicked[b]), "path"),
+        rtol=1e-5)
+  assert (np.asarray(kicked_len) <= np.asarray(plain_len) + 1e-6).all()
+  # 240 kicks per instance shorten some of the four local optima.
+  assert float(np.sum(kicked_len)) < float(np.sum(plain_len)) - 1e-3
+  # Instance 1's valid nodes scattered in a larger padded one.
+  dist, tour = dists[1], tours[1:2]
+  place = np.sort(rng.choice(np.arange(1, padded), nodes - 1, replace=False))
+  place = np.concatenate([[0], place])
+  big = rng.random((padded, padded)).astype(np.float32) * 50.0
+  big[np.ix_(place, place)] = dist
+  big_mask = np.zeros(padded, bool)
+  big_mask[place] = True
+  big_tour = np.full(padded, -1, np.int32)
+  big_tour[:nodes] = place[tour[0]]
+  out, _ = tsp.improve(big[None], big_mask[None], big_tour[None],
+                       keys=keys[1:2], kicks_per_node=4)
+  np.testing.assert_array_equal(np.asarray(out[0][:nodes]),
+                                place[np.asarray(kicked[1])])
+  with pytest.raises(ValueError, match="keys"):
+    tsp.improve(dist[None], masks[:1], tour, kicks_per_node=1)

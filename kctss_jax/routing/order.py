@@ -16,6 +16,11 @@ MAX_ROUTE = 4095
 # Longest route that the memetic GA (`tsp.solve`, ``config.ga_start``)
 # orders: its 512 nodes; a longer route keeps its start order there.
 MAX_GA_ROUTE = 511
+# At capacities over this many points `tsp.improve` starts from the shorter
+# of a route's order and its nearest-neighbour order, and goes on as an
+# iterated local search with `KICKS_PER_POINT` kicks per point.
+GREEDY_FROM = MAX_GA_ROUTE
+KICKS_PER_POINT = 1
 
 
 def _local(dist: jax.Array, routes: jax.Array):
@@ -98,10 +103,11 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
       `MAX_GA_ROUTE` with ``full``); a longer route keeps its order.
     full: static; True orders from scratch with `tsp.solve` (the memetic
       GA), False improves the current order with `tsp.improve`; at a
-      capacity over `MAX_GA_ROUTE` it starts from the shorter of the current
+      capacity over `GREEDY_FROM` it starts from the shorter of the current
       order and the nearest-neighbour order (on grid regions of 500-1800
       sub-cells the k-means start's index order ends 2-opt / Or-opt 1.3-6x
-      more steps above one step per point than the greedy order does).
+      more steps above one step per point than the greedy order does), then
+      kicks it `KICKS_PER_POINT` times per point (iterated local search).
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
@@ -119,12 +125,15 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     given = jnp.concatenate(
         [jnp.zeros((teams * k, 1), jnp.int32),
          jnp.where(flat(head) >= 0, jnp.arange(1, cap + 1), -1)], axis=1)
+    long = cap > GREEDY_FROM
     given = _start_tours(flat(local), flat(mask), given, config.objective,
-                         cap > MAX_GA_ROUTE)
+                         long)
     tours, _ = tsp.improve(flat(local), flat(mask), given,
                            steps_per_node=config.improve_steps,
                            objective=config.objective,
-                           neighbours=config.tsp.neighbours)
+                           neighbours=config.tsp.neighbours,
+                           keys=flat(keys) if long else None,
+                           kicks_per_node=KICKS_PER_POINT if long else 0)
   tours = tours.reshape(teams, k, cap + 1)[:, :, 1:]
   ordered = jnp.take_along_axis(head, jnp.maximum(tours - 1, 0), axis=2)
   ordered = jnp.where(tours >= 1, ordered, -1)
