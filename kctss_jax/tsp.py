@@ -199,6 +199,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     the move packed by `_pack`.
   """
   size = t.shape[0]
+  field = _field(size)
   at = lambda p: t[jnp.clip(p, 0, size - 1)]
   cost = lambda u, v: w[u, v]
   edge = lambda p: cost(at(p), at(p + 1))   # edge p: positions p, p + 1
@@ -221,7 +222,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     q = jnp.maximum(*ends)
     ok = (p >= 0) & (p < q) & (q <= n - 1)
     deltas.append(jnp.where(ok, w_ac + other - e_a - e_b, _INF))
-    codes.append(_pack(0, p, q, 0, 0))
+    codes.append(_pack(0, p, q, 0, 0, field))
   # Or-opt: segment i .. i + L - 1 moves into edge (j, j + 1).
   for seg in _OR_LENGTHS:
     # Segment starting at x: first = t[x], last = t[x + L - 1].
@@ -246,7 +247,7 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
       ok = ((i >= 1) & (i + seg - 1 <= n - 1) & (j >= 0) & (j <= n - 1)
             & ((j <= i - 2) | (j >= i + seg)))
       deltas.append(jnp.where(ok, w_ac + tail_w - e_j - gain, _INF))
-      codes.append(_pack(1, i, j, seg, rev))
+      codes.append(_pack(1, i, j, seg, rev, field))
   delta = jnp.stack([jnp.broadcast_to(d, c.shape) for d in deltas], -1)
   code = jnp.stack([jnp.broadcast_to(cd, c.shape) for cd in codes], -1)
   delta, code = delta.reshape(-1), code.reshape(-1)
@@ -256,18 +257,46 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
   return lowest, code[jnp.minimum(flat, delta.shape[0] - 1)]
 
 
-_FIELD = 1 << 9   # positions fit 9 bits (M <= 512)
+# Width of a position field of a packed move: positions of a valid move are
+# below N (= M - 1), so 9 bits hold every instance of up to 512 nodes. Larger
+# instances widen the field to the next power of two; the code
+# ((kind * 4 + seg) * 2 + rev) < 16 times field^2 fits an int32 up to
+# field 2^13, so instances of up to `MAX_NODES` nodes.
+_MIN_FIELD = 1 << 9
+MAX_NODES = 1 << 13
 
 
-def _pack(kind, i, j, seg, rev):
-  """One int32 naming a move: kind 0 = 2-opt (i, j) = (p, q), 1 = Or-opt."""
-  return (((kind * 4 + seg) * 2 + rev) * _FIELD + i) * _FIELD + j
+def _field(size: int) -> int:
+  """Static position field width for a working matrix of side ``size`` = M.
+
+  Args:
+    size: M = N + 1, the working matrix side.
+
+  Returns:
+    512 for N <= 512 (the program of those sizes is unchanged), else the
+    smallest power of two >= N.
+
+  Raises:
+    ValueError: for N > `MAX_NODES` (the packed move would overflow int32).
+  """
+  nodes = size - 1
+  if nodes > MAX_NODES:
+    raise ValueError(f"dist: at most {MAX_NODES} nodes per instance, got {nodes}")
+  return max(_MIN_FIELD, 1 << max(0, (nodes - 1).bit_length()))
 
 
-def _unpack(code):
-  j = code % _FIELD
-  i = (code // _FIELD) % _FIELD
-  rest = code // (_FIELD * _FIELD)
+def _pack(kind, i, j, seg, rev, field: int = _MIN_FIELD):
+  """One int32 naming a move: kind 0 = 2-opt (i, j) = (p, q), 1 = Or-opt.
+
+  ``field`` (static, from `_field`) is the width of the position fields.
+  """
+  return (((kind * 4 + seg) * 2 + rev) * field + i) * field + j
+
+
+def _unpack(code, field: int = _MIN_FIELD):
+  j = code % field
+  i = (code // field) % field
+  rest = code // (field * field)
   return rest // 8, i, j, (rest // 2) % 4, rest % 2
 
 
@@ -314,7 +343,7 @@ def _search_step(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
   any_active = active[node]
   delta, code = _node_move(w, nbr, t, pos, pos[node], n)
   improved = any_active & (delta < -tol)
-  kind, i, j, seg, rev = _unpack(code)
+  kind, i, j, seg, rev = _unpack(code, _field(size))
   src = jnp.where(improved, _move_source(kind, i, j, seg, rev, size), idx)
   # The reverse move maps new positions back: its source is the inverse.
   back_i = jnp.where(kind == 0, i, jnp.where(j > i, j - seg + 1, j + 1))
@@ -641,7 +670,8 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
 
 def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
                  steps_per_node: int, objective: str,
-                 neighbours: int) -> jax.Array:
+                 neighbours: int, key=None, kicks_per_node: int = 0,
+                 kick_span: int = 8) -> jax.Array:
   """Local search from one given tour; see `improve`."""
   num_nodes = dist.shape[0]
   mask = mask.at[0].set(True)
@@ -660,38 +690,69 @@ def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
   nbr = _neighbours(w, n, min(neighbours, size - 1))
   limit = steps_per_node * n
 
-  def cond(state):
-    s, _, _, active = state
-    return (s < limit) & jnp.any(active)
+  def descend(t, pos, active, limit):
+    def cond(state):
+      s, _, _, active = state
+      return (s < limit) & jnp.any(active)
 
-  def body(state):
-    s, t, pos, active = state
-    t, pos, active = _search_step(w, nbr, t, pos, active, n, tol)
-    return s + 1, t, pos, active
+    def body(state):
+      s, t, pos, active = state
+      t, pos, active = _search_step(w, nbr, t, pos, active, n, tol)
+      return s + 1, t, pos, active
 
-  _, t, _, _ = jax.lax.while_loop(
-      cond, body, (jnp.int32(0), t, _inverse(t), idx < n))
+    _, t, _, _ = jax.lax.while_loop(
+        cond, body, (jnp.int32(0), t, pos, active))
+    return t
+
+  t = descend(t, _inverse(t), idx < n, limit)
+  if kicks_per_node:
+    # Iterated local search: a double-bridge kick of the best tour, the
+    # search from the nodes on its new edges, kept where strictly shorter.
+    seed = counter_rng.seed_of(key)
+
+    def kick(i, t):
+      draws = counter_rng.uniform(seed, i, jnp.arange(3))
+      child = _double_bridge(draws, t, n, kick_span)
+      pos, active = _fresh(child, t, n)
+      child = descend(child, pos, active, _KICK_STEPS * kick_span)
+      better = _path_cost(w, child) < _path_cost(w, t) - tol
+      return jnp.where(better, child, t)
+
+    t = jax.lax.fori_loop(0, kicks_per_node * n, kick, t)
   nodes = order[jnp.minimum(t[:num_nodes], num_nodes - 1)]
   return jnp.where(idx[:num_nodes] < n, nodes, -1).astype(jnp.int32)
 
 
+# Search steps after one kick, per node of the kick's longest segment.
+_KICK_STEPS = 50
+
+
 def _improve(dist, mask, tours, steps_per_node: int, objective: str,
-             neighbours: int):
+             neighbours: int, keys=None, kicks_per_node: int = 0,
+             kick_span: int = 8):
   """`improve`'s traced body."""
   mask = jnp.asarray(mask, bool)
-  out = jax.vmap(lambda d, m, t: _improve_one(
-      d, m, t, steps_per_node, objective, neighbours))(dist, mask, tours)
+  if kicks_per_node:
+    out = jax.vmap(lambda d, m, t, k: _improve_one(
+        d, m, t, steps_per_node, objective, neighbours, k, kicks_per_node,
+        kick_span))(dist, mask, tours, keys)
+  else:
+    out = jax.vmap(lambda d, m, t: _improve_one(
+        d, m, t, steps_per_node, objective, neighbours))(dist, mask, tours)
   return out, tour_length(dist, out, mask.at[:, 0].set(True), objective)
 
 
 _improve_jit = jax.jit(_improve, static_argnames=(
-    "steps_per_node", "objective", "neighbours"))
+    "steps_per_node", "objective", "neighbours", "kicks_per_node",
+    "kick_span"))
 
 
 def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
             steps_per_node: int = 8,
             objective: Literal["path", "cycle"] = "path",
-            neighbours: int = 8) -> tuple[jax.Array, jax.Array]:
+            neighbours: int = 8, keys: jax.Array | None = None,
+            kicks_per_node: int = 0,
+            kick_span: int = 8) -> tuple[jax.Array, jax.Array]:
   """Improves given tours by 2-opt and Or-opt moves to a local optimum.
 
   The local search of `solve` alone (no population, no restarts), started
@@ -699,6 +760,10 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
   after a few points moved in or out. Never returns a longer tour (a move
   is taken only when it gains). Works in the compact order of the valid
   nodes, so a tour gives the same result alone or inside a padded batch.
+  With ``kicks_per_node`` it goes on as an iterated local search:
+  ``kicks_per_node * n`` double-bridge kicks (two adjacent segments of at
+  most ``kick_span`` nodes swapped, drawn from the instance's key), each
+  searched from the nodes on its new edges and kept where shorter.
 
   Args:
     dist: (B, N, N) float32 symmetric non-negative distances.
@@ -710,6 +775,10 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
       at a local optimum.
     objective: "path" (open path from node 0) or "cycle" (closed tour).
     neighbours: candidate list length of the moves.
+    keys: (B,) PRNG keys of the kicks; needed where ``kicks_per_node`` > 0.
+    kicks_per_node: static kicks per valid node; 0 (the default): the
+      local search alone.
+    kick_span: static longest kicked segment.
 
   Returns:
     tours: (B, N) int32 in the same form; length: (B,) float32 objective
@@ -717,10 +786,16 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
   """
   dist, mask = jnp.asarray(dist), jnp.asarray(mask, bool)
   tours = jnp.asarray(tours, jnp.int32)
-  if _traced(dist, mask, tours):
-    return _improve(dist, mask, tours, steps_per_node, objective, neighbours)
+  if kicks_per_node and keys is None:
+    raise ValueError("keys: needed for kicks_per_node > 0")
+  if not kicks_per_node:
+    keys = None
+  if _traced(dist, mask, tours, *(() if keys is None else (keys,))):
+    return _improve(dist, mask, tours, steps_per_node, objective, neighbours,
+                    keys, kicks_per_node, kick_span)
   return _improve_jit(dist, mask, tours, steps_per_node=steps_per_node,
-                      objective=objective, neighbours=neighbours)
+                      objective=objective, neighbours=neighbours, keys=keys,
+                      kicks_per_node=kicks_per_node, kick_span=kick_span)
 
 
 def default_config(n: int, objective: Literal["path", "cycle"] = "path"

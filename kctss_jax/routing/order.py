@@ -9,9 +9,18 @@ import jax.numpy as jnp
 from kctss_jax import tsp
 from kctss_jax.routing import links
 
-# Longest route (points) that is ordered: the TSP's 512 nodes, the start
-# included.
-MAX_ROUTE = 511
+# Longest route (points) that `tsp.improve` re-orders, the start included as
+# node 0: 4096 nodes. Its working matrices are (R + 1)^2 float32 per route
+# (64 MiB at 4096 nodes), a few of them per route at once.
+MAX_ROUTE = 4095
+# Longest route that the memetic GA (`tsp.solve`, ``config.ga_start``)
+# orders: its 512 nodes; a longer route keeps its start order there.
+MAX_GA_ROUTE = 511
+# At capacities over this many points `tsp.improve` starts from the shorter
+# of a route's order and its nearest-neighbour order, and goes on as an
+# iterated local search with `KICKS_PER_POINT` kicks per point.
+GREEDY_FROM = MAX_GA_ROUTE
+KICKS_PER_POINT = 1
 
 
 def _local(dist: jax.Array, routes: jax.Array):
@@ -31,6 +40,54 @@ def _local(dist: jax.Array, routes: jax.Array):
   return dist[safe[:, :, None], safe[:, None, :]], mask
 
 
+def _nearest(local: jax.Array, mask: jax.Array) -> jax.Array:
+  """Greedy nearest-neighbour order of one route's TSP instance.
+
+  Args:
+    local: (M, M) distances, node 0 the start, valid nodes first.
+    mask: (M,) bool valid nodes.
+
+  Returns:
+    (M,) int32 tour: node 0, then every valid node once (the nearest
+    unvisited one, ties to the lower index), then -1.
+  """
+  local, mask = jnp.asarray(local), jnp.asarray(mask, bool)
+  size = local.shape[0]
+  idx = jnp.arange(size)
+
+  def step(carry, _):
+    cur, seen = carry
+    row = jnp.where(seen | ~mask, jnp.inf, local[cur])
+    nxt = jnp.argmin(row).astype(jnp.int32)
+    ok = jnp.isfinite(row[nxt])
+    return (jnp.where(ok, nxt, cur), seen | (ok & (idx == nxt))), jnp.where(
+        ok, nxt, -1)
+
+  _, rest = jax.lax.scan(step, (jnp.int32(0), idx == 0), None,
+                         length=size - 1)
+  return jnp.concatenate([jnp.zeros((1,), jnp.int32), rest])
+
+
+def _start_tours(local, mask, given, objective: str, greedy: bool):
+  """The tour `tsp.improve` starts from: the given one, or with ``greedy``
+  the shorter of it and the nearest-neighbour tour (per route).
+
+  Args:
+    local: (I, M, M) distances; ``mask`` (I, M); ``given`` (I, M) tours.
+    objective: "path" or "cycle".
+    greedy: static.
+
+  Returns:
+    (I, M) int32 tours in `tsp.improve`'s form.
+  """
+  if not greedy:
+    return given
+  nearest = jax.vmap(_nearest)(local, mask)
+  old = tsp.tour_length(local, given, mask, objective)
+  new = tsp.tour_length(local, nearest, mask, objective)
+  return jnp.where((new < old)[:, None], nearest, given)
+
+
 def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
             config, cap: int, full: bool) -> tuple[jax.Array, jax.Array]:
   """Re-orders every route of a batch of teams in one TSP call.
@@ -42,16 +99,21 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     routes: (I, K, R) int32 routes.
     keys: (I, K) PRNG keys, one per route.
     config: `RoutingConfig` (static).
-    cap: static route capacity of the ordering (at most `MAX_ROUTE`); a
-      longer route keeps its order.
+    cap: static route capacity of the ordering (at most `MAX_ROUTE`, or
+      `MAX_GA_ROUTE` with ``full``); a longer route keeps its order.
     full: static; True orders from scratch with `tsp.solve` (the memetic
-      GA), False improves the current order with `tsp.improve`.
+      GA), False improves the current order with `tsp.improve`; at a
+      capacity over `GREEDY_FROM` it starts from the shorter of the current
+      order and the nearest-neighbour order (on grid regions of 500-1800
+      sub-cells the k-means start's index order ends 2-opt / Or-opt 1.3-6x
+      more steps above one step per point than the greedy order does), then
+      kicks it `KICKS_PER_POINT` times per point (iterated local search).
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
   """
   teams, k, r = routes.shape
-  cap = min(cap, r, MAX_ROUTE)
+  cap = min(cap, r, MAX_GA_ROUTE if full else MAX_ROUTE)
   fits = routes[:, :, min(cap, r - 1)] < 0 if cap < r else jnp.ones((teams, k), bool)
   head = jnp.where(fits[..., None], routes[:, :, :cap], -1)
   local, mask = jax.vmap(_local)(dist, head)
@@ -63,10 +125,15 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     given = jnp.concatenate(
         [jnp.zeros((teams * k, 1), jnp.int32),
          jnp.where(flat(head) >= 0, jnp.arange(1, cap + 1), -1)], axis=1)
+    long = cap > GREEDY_FROM
+    given = _start_tours(flat(local), flat(mask), given, config.objective,
+                         long)
     tours, _ = tsp.improve(flat(local), flat(mask), given,
                            steps_per_node=config.improve_steps,
                            objective=config.objective,
-                           neighbours=config.tsp.neighbours)
+                           neighbours=config.tsp.neighbours,
+                           keys=flat(keys) if long else None,
+                           kicks_per_node=KICKS_PER_POINT if long else 0)
   tours = tours.reshape(teams, k, cap + 1)[:, :, 1:]
   ordered = jnp.take_along_axis(head, jnp.maximum(tours - 1, 0), axis=2)
   ordered = jnp.where(tours >= 1, ordered, -1)
