@@ -125,14 +125,89 @@ def test_waf_study_quick(tmp_path):
   assert {os.path.basename(p) for p in files.values()} == {"waf.md", "waf.csv", "waf.png"}
   with open(files["csv"]) as f:
     rows = list(csv.DictReader(f))
-  assert [int(r["agents"]) for r in rows] == [3, 3, 3, 3]
-  assert [float(r["competency_exponent"]) for r in rows] == [1.0, 1.0, 0.5, 0.5]
+  assert [int(r["agents"]) for r in rows] == [3] * 6
+  assert [(r["routing"], float(r["competency_exponent"])) for r in rows] == [
+      ("paper", 1.0), ("paper", 1.0), ("paper", 0.5), ("paper", 0.5),
+      ("minmax", 1.0), ("minmax", 1.0)]
+  assert [int(r["scenario"]) for r in rows] == [0, 1] * 3
   values = np.array([float(r["waf"]) for r in rows])
   assert (values >= 0).all() and np.isfinite(values).all()
   for n, stat in enumerate(out["stats"]):
     assert stat["mean"] == pytest.approx(values[2 * n:2 * n + 2].mean())
     assert stat["scenarios"] == 2
+    assert (stat["routing"], stat["exponent"]) == (rows[2 * n]["routing"],
+                                                    float(rows[2 * n]["competency_exponent"]))
   assert out["all_means_below_bound"] == bool(values[:2].mean() < 0.4)
-  assert out["all_means_below_bound_per_exponent"]["0.5"] == bool(values[2:].mean() < 0.4)
+  assert out["all_means_below_bound_per_exponent"]["0.5"] == bool(values[2:4].mean() < 0.4)
+  assert out["all_means_below_bound_per_variant"]["minmax, q=1"] == bool(
+      values[4:].mean() < 0.4)
+  makespan = np.array([float(r["planned_makespan_s"]) for r in rows])
+  assert out["minmax_over_paper_makespan"]["3"] == pytest.approx(
+      makespan[4:].mean() / makespan[:2].mean())
   text = open(files["markdown"]).read()
-  assert "| 3 | 24x24 | 1.0 | 2 |" in text and "| 3 | 24x24 | 0.5 | 2 |" in text
+  assert "| 3 | 24x24 | paper | 1.0 | 2 |" in text and "| 3 | 24x24 | paper | 0.5 | 2 |" in text
+  assert "| 3 | 24x24 | minmax | 1.0 | 2 |" in text
+
+def test_routings_are_checked():
+  assert common.check_routings(["paper", "minmax"]) == ("paper", "minmax")
+  assert common.check_routings(("minmax",)) == ("minmax",)
+  for bad in ((), ("paper", "paper"), ("fast",)):
+    with pytest.raises(ValueError, match="routings: expected distinct values"):
+      common.check_routings(bad)
+  assert common.routing_label("minmax") == "minmax routing"
+
+
+def test_waf_variants_pin_the_paper_routing_first():
+  assert waf.variants(("paper", "minmax"), (1.0, 0.5), (1.0,)) == [
+      ("paper", 1.0), ("paper", 0.5), ("minmax", 1.0)]
+  assert waf.variants(("minmax",), (1.0, 0.5), (1.0, 0.5)) == [
+      ("minmax", 1.0), ("minmax", 0.5)]
+  assert waf.variant_label("paper", 1.0) == "paper routing, paper's weights eta"
+
+
+def test_map_figures_are_named_per_routing():
+  assert maps_study.figure_name("den520d", "paper") == "den520d.png"
+  assert maps_study.figure_name("den520d", "minmax") == "den520d_minmax.png"
+
+
+def _write_table2_csv(path, rows, with_routing):
+  header = ["map", "team"] + (["routing"] if with_routing else []) + [
+      "trial", "use_competency", "search_time_s", "found", "mission_waf",
+      "planned_waf", "planned_makespan_s", "target_x_m", "target_y_m"]
+  with open(path, "w", newline="") as f:
+    writer = csv.writer(f)
+    writer.writerow(header)
+    for r in rows:
+      writer.writerow(r if with_routing else r[:2] + r[3:])
+
+
+@pytest.mark.parametrize("with_routing", [False, True])
+def test_table2_reads_back_one_routings_trials(tmp_path, with_routing):
+  index = {("apartment", "speed", 0): 0, ("apartment", "speed", 1): 1,
+           ("apartment", "fov", 0): 2}
+  rows = [["apartment", "speed", "paper", 1, "True", 12.5, "True", 0.1, 0.2, 30.0, 1.0, 2.0],
+          ["apartment", "speed", "paper", 1, "False", 20.0, "False", 0.3, 0.4, 40.0, 1.0, 2.0],
+          ["apartment", "fov", "minmax", 0, "True", 9.0, "True", 0.5, 0.6, 50.0, 3.0, 4.0],
+          ["home_outdoor", "fov", "paper", 0, "True", 1.0, "True", 0.5, 0.6, 50.0, 3.0, 4.0]]
+  path = str(tmp_path / "table2.csv")
+  _write_table2_csv(path, rows, with_routing)
+  got = table2.read_csv_trials(path, "paper", index)
+  assert got[True]["time"][1] == 12.5 and got[False]["time"][1] == 20.0
+  assert got[True]["found"][1] == 1.0 and got[False]["found"][1] == 0.0
+  assert got[True]["makespan"][1] == 30.0 and got[False]["plan_waf"][1] == 0.4
+  assert np.isnan(got[True]["time"][0])
+  if with_routing:
+    assert np.isnan(got[True]["time"][2])
+    assert table2.read_csv_trials(path, "minmax", index)[True]["time"][2] == 9.0
+  else:
+    # Without the column every row is the paper routing's.
+    assert got[True]["time"][2] == 9.0
+    with pytest.raises(ValueError, match="paper_from: no 'minmax' rows"):
+      table2.read_csv_trials(path, "minmax", index)
+
+
+def test_table2_refuses_paper_twice_and_too_many_trials(tmp_path):
+  with pytest.raises(ValueError, match="paper_from: the paper routing"):
+    table2.run(str(tmp_path), quick=True, paper_from="x.csv")
+  with pytest.raises(ValueError, match="trials: expected 1..2, got 3"):
+    table2.run(str(tmp_path), quick=True, trials=3)

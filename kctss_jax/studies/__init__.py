@@ -12,6 +12,10 @@ figure (NAME.png) and a summary.json; it returns the summary dict.
   maps        planner and mission on every MovingAI map shipped in kctss_jax/data
 
 table1 and maps read the data shipped with the package (`kctss_jax.data`).
+
+table1, table2, waf and maps pin the paper's planner
+(`PlannerConfig(routing="paper")`) for the rows that reproduce the paper and
+run the same trials with `routing="minmax"` beside them (`routings=`).
 """
 from __future__ import annotations
 
@@ -20,13 +24,16 @@ import importlib
 NAMES = ("table1", "table2", "waf", "scaling", "resilience", "maps")
 
 
-def run(name: str, out_dir: str = "results", *, quick: bool = False) -> dict:
+def run(name: str, out_dir: str = "results", *, quick: bool = False,
+        **options) -> dict:
   """Runs one study and writes its outputs under out_dir/NAME/.
 
   Args:
     name: one of `NAMES`.
     out_dir: parent folder of the study's folder.
     quick: tiny sizes (seconds, for tests) instead of the full study.
+    **options: the study's own keyword arguments (its `run`), e.g.
+      `routings=("minmax",)`.
 
   Returns:
     The study's summary dict (also written as out_dir/NAME/summary.json);
@@ -38,7 +45,7 @@ def run(name: str, out_dir: str = "results", *, quick: bool = False) -> dict:
   if name not in NAMES:
     raise ValueError(f"name: unknown study {name!r}; expected one of {', '.join(NAMES)}")
   module = importlib.import_module(f"kctss_jax.studies.{name}")
-  return module.run(out_dir, quick=quick)
+  return module.run(out_dir, quick=quick, **options)
 
 
 __all__ = ["NAMES", "run"]

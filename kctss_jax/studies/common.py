@@ -17,6 +17,26 @@ from kctss_jax.scenario import largest_region, random_scenario, rect_obstacles
 from kctss_jax.types import Scenario
 
 
+# `PlannerConfig.routing` values a study compares, the paper's first: the
+# paper's rows pin "paper", the routing core's rows beside them "minmax".
+ROUTINGS = ("paper", "minmax")
+
+
+def check_routings(routings) -> tuple[str, ...]:
+  """The routings as a tuple, each known and once; ValueError otherwise."""
+  routings = tuple(routings)
+  if not routings or len(set(routings)) != len(routings) or any(
+      r not in ROUTINGS for r in routings):
+    raise ValueError(f"routings: expected distinct values among {ROUTINGS}, "
+                     f"got {routings!r}")
+  return routings
+
+
+def routing_label(routing: str) -> str:
+  """'paper routing' / 'minmax routing': how tables and figures name a routing."""
+  return f"{routing} routing"
+
+
 def study_dir(out_dir: str, name: str) -> str:
   path = os.path.join(out_dir, name)
   os.makedirs(path, exist_ok=True)

@@ -11,6 +11,11 @@ last survey cell is seen (no return leg, SCoPP's measure).
 Beside it: the paper's Table I (196.53 +- 14.53 s SCoPP, 180.22 +- 21.23 s
 KC-TSS, on the paper's own simulator) and SCoPP's public code on these very
 cells, about 143 +- 12 s (mean of 20 runs measured by this project).
+
+The paper's planner (`PlannerConfig(routing="paper")`, pinned) gives the
+rows that reproduce the paper; the same trials (scenario, keys, mission)
+run again with `routing="minmax"`, the routing core's split and order of
+the same waypoints, for the rows beside them.
 """
 from __future__ import annotations
 
@@ -68,69 +73,105 @@ def load_scenario(path: str | None = None, *, crop: int | None = None,
                    prior=np.where(survey, 0.5, 0.0))
 
 
-def mission_config(quick: bool = False) -> MissionConfig:
-  """Coverage mission with a perfect sensor; re-plans when half the team is done."""
+def mission_config(quick: bool = False, routing: str = "paper") -> MissionConfig:
+  """Coverage mission with a perfect sensor; re-plans when half the team is done.
+
+  Args:
+    quick: the tests' shorter time limit.
+    routing: `PlannerConfig.routing` of every plan and re-plan.
+  """
   return MissionConfig(mode="coverage", dt_s=0.5, p_detect=1.0,
                        max_time_s=200.0 if quick else 600.0,
                        replan_share=0.5, replan_check_s=1.0,
-                       planner=PlannerConfig())
+                       planner=PlannerConfig(routing=routing))
 
 
-def _figure(s, plan, result, config, survey_cells, mean, std):
-  """The best trial's first plan and every trial's coverage curve."""
-  times = np.asarray(result.completion_time_s, np.float64)
-  complete = np.asarray(result.complete)
-  makespan = np.asarray(plan.makespan_s, np.float64)
-  trials = len(times)
-  fig, axes = common.new_figure(2, 1, size=(5.5, 5.0))
-  best = int(np.argmin(np.where(complete, times, np.inf)))
-  viz.plot_plan(s, jax.tree_util.tree_map(lambda x: x[best], plan), ax=axes[0, 0],
-                title=f"first plan of trial {best} (makespan {makespan[best]:.1f} s)")
-  ax = axes[0, 1]
-  t = (np.arange(result.coverage_curve.shape[1]) + 1) * config.dt_s
-  # The mission's curve counts every map cell; cells off the survey are
-  # certain from the start (prior 0). Rescale to the survey cells.
+def _figure(s, runs, config, survey_cells):
+  """Per routing the best trial's first plan, then every trial's coverage
+  curve, one colour per routing.
+
+  Args:
+    s: the scenario.
+    runs: routing -> dict(plan=Plan, result=MissionResult, mean=, std=).
+    config: the mission settings (for the time step).
+    survey_cells: cells of prior > 0.
+  """
+  fig, axes = common.new_figure(len(runs) + 1, 1, size=(5.5, 5.0))
   all_cells = int(np.asarray(s.free).sum())
-  for i in range(trials):
-    curve = np.asarray(result.coverage_curve[i], np.float64) * all_cells
-    ax.plot(t, (curve - (all_cells - survey_cells)) / survey_cells, lw=1, alpha=0.7)
+  t_max = PAPER_SCOPP_S[0] * 1.1
+  ax = axes[0, len(runs)]
+  for col, (routing, run_) in enumerate(runs.items()):
+    result, plan = run_["result"], run_["plan"]
+    times = np.asarray(result.completion_time_s, np.float64)
+    complete = np.asarray(result.complete)
+    makespan = np.asarray(plan.makespan_s, np.float64)
+    best = int(np.argmin(np.where(complete, times, np.inf)))
+    viz.plot_plan(s, jax.tree_util.tree_map(lambda x, b=best: x[b], plan),
+                  ax=axes[0, col],
+                  title=(f"{common.routing_label(routing)}: first plan of trial "
+                         f"{best}\n(makespan {makespan[best]:.1f} s)"))
+    t = (np.arange(result.coverage_curve.shape[1]) + 1) * config.dt_s
+    # The mission's curve counts every map cell; cells off the survey are
+    # certain from the start (prior 0). Rescale to the survey cells.
+    for i in range(len(times)):
+      curve = np.asarray(result.coverage_curve[i], np.float64) * all_cells
+      ax.plot(t, (curve - (all_cells - survey_cells)) / survey_cells, lw=1,
+              alpha=0.6, color=f"C{col}",
+              label=(f"{common.routing_label(routing)}: {run_['mean']:.1f} +- "
+                     f"{run_['std']:.1f} s") if i == 0 else None)
+    t_max = max(t_max, float(np.nanmax(times)) * 1.1)
   for label, value, style in (("SCoPP measured", SCOPP_MEASURED_S[0], "--"),
                               ("paper KC-TSS", PAPER_KCTSS_S[0], ":"),
                               ("paper SCoPP", PAPER_SCOPP_S[0], "-.")):
     ax.axvline(value, color="k", ls=style, lw=1, label=f"{label} {value:.0f} s")
-  ax.set_xlim(0, max(float(np.nanmax(times)) * 1.1, PAPER_SCOPP_S[0] * 1.1))
+  ax.set_xlim(0, t_max)
   ax.set_xlabel("time (s)")
   ax.set_ylabel("share of survey cells seen")
-  ax.set_title(f"coverage, {trials} trials: {mean:.1f} +- {std:.1f} s")
-  ax.legend(loc="lower right", fontsize=8)
+  ax.set_title(f"coverage, {len(times)} trials per routing")
+  ax.legend(loc="lower right", fontsize=7)
   return fig
 
 
-def run(out_dir: str = "results", *, quick: bool = False) -> dict:
+def run(out_dir: str = "results", *, quick: bool = False,
+        routings=common.ROUTINGS) -> dict:
   """Runs the study and writes table1.md, table1.csv, table1.png.
 
   Args:
     out_dir: parent folder; outputs go to out_dir/table1/.
     quick: 2 trials, 3 robots on the 16 x 16 cells nearest the start (tests).
+    routings: `PlannerConfig.routing` values, each on the same trials and
+      keys; "paper" gives the rows that reproduce the paper.
 
   Returns:
-    Summary dict: completion times per trial, mean, std, completion flags,
-    planned makespans, the reference figures and run times.
+    Summary dict: per routing (under "routings") the completion times per
+    trial, mean, std, completion flags, planned makespans and run times;
+    the paper routing's also at the top level; the reference figures.
   """
   t_start = time.perf_counter()
+  routings = common.check_routings(routings)
   trials = 2 if quick else 10
   s = load_scenario(crop=16, robots=3) if quick else load_scenario()
   batch = stack([s] * trials)
   keys = jax.random.split(jax.random.key(2024), trials)
-  config = mission_config(quick)
-  plan_s, plan = common.timed(plan_batch, batch, keys, config.planner)
-  sim_s, result = common.timed(simulate_batch, batch, keys, config)
-  times = np.asarray(result.completion_time_s, np.float64)
-  complete = np.asarray(result.complete)
-  makespan = np.asarray(plan.makespan_s, np.float64)
-  mean, std = common.mean_std(times[complete])
-  plan_mean, plan_std = common.mean_std(makespan)
   survey_cells = int(np.sum(np.asarray(s.prior) > 0))
+  runs, parts = {}, {}
+  for routing in routings:
+    config = mission_config(quick, routing)
+    plan_s, plan = common.timed(plan_batch, batch, keys, config.planner)
+    sim_s, result = common.timed(simulate_batch, batch, keys, config)
+    times = np.asarray(result.completion_time_s, np.float64)
+    complete = np.asarray(result.complete)
+    makespan = np.asarray(plan.makespan_s, np.float64)
+    mean, std = common.mean_std(times[complete])
+    plan_mean, plan_std = common.mean_std(makespan)
+    runs[routing] = dict(plan=plan, result=result, mean=mean, std=std)
+    parts[routing] = dict(
+        routing=routing, completion_time_s=times, complete=complete, mean_s=mean,
+        std_s=std, planned_makespan_s=makespan, planned_mean_s=plan_mean,
+        planned_std_s=plan_std, replans=np.asarray(result.replans),
+        mission_waf=np.asarray(result.waf),
+        below_scopp_measured=bool(np.isfinite(mean) and mean < SCOPP_MEASURED_S[0]),
+        plan_s=plan_s, simulate_s=sim_s)
 
   rows = [
       ("Guastella's (paper's Table I)", "3591.8 +- 0.00", "-", "paper"),
@@ -138,39 +179,48 @@ def run(out_dir: str = "results", *, quick: bool = False) -> dict:
       ("KC-TSS (paper's Table I)", common.pm(*PAPER_KCTSS_S, 2), "-", "paper"),
       ("SCoPP public code on these cells (20 runs)",
        common.pm(*SCOPP_MEASURED_S, 0), "-", "measured by this project"),
-      ("kctss_jax, mission simulation", common.pm(mean, std, 2),
-       f"{int(complete.sum())}/{trials}", "this run"),
-      ("kctss_jax, planned makespan (first plan)", common.pm(plan_mean, plan_std, 2),
-       "-", "this run"),
   ]
-  below = bool(np.isfinite(mean) and mean < SCOPP_MEASURED_S[0])
+  for routing, part in parts.items():
+    label = common.routing_label(routing)
+    rows.append((f"kctss_jax ({label}), mission simulation",
+                 common.pm(part["mean_s"], part["std_s"], 2),
+                 f"{int(part['complete'].sum())}/{trials}", "this run"))
+  for routing, part in parts.items():
+    label = common.routing_label(routing)
+    rows.append((f"kctss_jax ({label}), planned makespan (first plan)",
+                 common.pm(part["planned_mean_s"], part["planned_std_s"], 2), "-",
+                 "this run"))
   notes = (
       f"{survey_cells} survey cells of 2 m, 13 robots at the start point, 4 m/s, "
       f"FoV 2 m, {trials} trials (one key each), coverage mode, perfect sensor, "
       "re-planning when half the team has finished, 0.5 s steps. Completion "
-      "time = the last survey cell seen. "
-      f"Mean {mean:.2f} s is {'below' if below else 'not below'} SCoPP's measured "
-      f"{SCOPP_MEASURED_S[0]:.0f} s ({mean / SCOPP_MEASURED_S[0]:.2f}x). "
-      f"Mission simulation {sim_s:.1f} s for the batch (compilation included).")
-  csv_rows = [(i, times[i], bool(complete[i]), makespan[i], int(result.replans[i]),
-               float(result.waf[i])) for i in range(trials)]
+      "time = the last survey cell seen. Paper routing: the paper's planner "
+      "(`PlannerConfig(routing=\"paper\")`); minmax routing: the same trials, "
+      "keys and mission with `routing=\"minmax\"` (plans and re-plans). " + " ".join(
+          f"{common.routing_label(r).capitalize()}: mean {p['mean_s']:.2f} s is "
+          f"{'below' if p['below_scopp_measured'] else 'not below'} SCoPP's measured "
+          f"{SCOPP_MEASURED_S[0]:.0f} s ({p['mean_s'] / SCOPP_MEASURED_S[0]:.2f}x); "
+          f"mission simulation {p['simulate_s']:.1f} s for the batch (compilation "
+          "included)." for r, p in parts.items()))
+  csv_rows = [(routing, i, p["completion_time_s"][i], bool(p["complete"][i]),
+               p["planned_makespan_s"][i], int(p["replans"][i]),
+               float(p["mission_waf"][i]))
+              for routing, p in parts.items() for i in range(trials)]
 
-  fig = _figure(s, plan, result, config, survey_cells, mean, std)
+  fig = _figure(s, runs, mission_config(quick), survey_cells)
 
+  top = parts.get("paper", {})
   summary = dict(
       title="Table I: completion time on SCoPP's 13-robot map (coverage mode)",
       study=NAME, quick=quick, trials=trials, survey_cells=survey_cells,
-      completion_time_s=times, complete=complete, mean_s=mean, std_s=std,
-      planned_makespan_s=makespan, planned_mean_s=plan_mean,
-      replans=np.asarray(result.replans), mission_waf=np.asarray(result.waf),
-      below_scopp_measured=below, scopp_measured_s=SCOPP_MEASURED_S,
+      **{k: v for k, v in top.items() if k != "routing"},
+      routings=parts, scopp_measured_s=SCOPP_MEASURED_S,
       paper_kctss_s=PAPER_KCTSS_S, paper_scopp_s=PAPER_SCOPP_S,
-      plan_s=plan_s, simulate_s=sim_s,
       run_s=time.perf_counter() - t_start)
   return common.write_outputs(
       common.study_dir(out_dir, NAME), NAME,
       md_header=("method", "completion time (s)", "complete", "source"),
       md_rows=rows,
-      csv_header=("trial", "completion_time_s", "complete", "planned_makespan_s",
-                  "replans", "mission_waf"),
+      csv_header=("routing", "trial", "completion_time_s", "complete",
+                  "planned_makespan_s", "replans", "mission_waf"),
       csv_rows=csv_rows, summary=summary, notes=notes, figure=fig)
