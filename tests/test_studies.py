@@ -211,3 +211,4 @@ def test_table2_refuses_paper_twice_and_too_many_trials(tmp_path):
     table2.run(str(tmp_path), quick=True, paper_from="x.csv")
   with pytest.raises(ValueError, match="trials: expected 1..2, got 3"):
     table2.run(str(tmp_path), quick=True, trials=3)
+

@@ -259,7 +259,7 @@ def run(out_dir: str = "results", *, quick: bool = False,
         for name in names if (name, "minmax") in by and (name, "paper") in by}
   fig = _summary_figure(rows, k)
   notes = (
-      f"{len(rows)} maps, {k} agents each (speeds 0.5-2 m/s, FoV u/u+2/u+4 cells), "
+      f"{len(names)} maps, {k} agents each (speeds 0.5-2 m/s, FoV u/u+2/u+4 cells), "
       "coverage mode with a perfect sensor, 0.5 s steps, re-planning only when "
       "the whole working team has finished (or an agent fails). Routing paper: "
       "the paper's planner; minmax: the routing core's split and order of the "
