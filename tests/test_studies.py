@@ -212,3 +212,27 @@ def test_table2_refuses_paper_twice_and_too_many_trials(tmp_path):
   with pytest.raises(ValueError, match="trials: expected 1..2, got 3"):
     table2.run(str(tmp_path), quick=True, trials=3)
 
+
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results")
+
+
+def _committed(name, file):
+  path = os.path.join(RESULTS, name, file)
+  if not os.path.exists(path):
+    pytest.skip(f"no committed {name}/{file}")
+  return path
+
+
+def test_committed_maps_have_every_map_with_the_paper_routing():
+  summary = json.load(open(_committed("maps", "summary.json")))
+  rows = summary["rows"]
+  names = {os.path.splitext(os.path.basename(f))[0] for f in maps_study.map_files()}
+  assert {r["map"] for r in rows if r["routing"] == "paper"} == names
+  minmax = [r for r in rows if r["routing"] == "minmax"]
+  assert minmax
+  for r in minmax:
+    assert os.path.exists(os.path.join(RESULTS, "maps", maps_study.figure_name(
+        r["map"], "minmax")))
+    paper = [p for p in rows if p["map"] == r["map"] and p["routing"] == "paper"][0]
+    # the same map, team and waypoints' cells to cover
+    assert (paper["region_cells"], paper["unit_fov"]) == (r["region_cells"], r["unit_fov"])
