@@ -224,6 +224,10 @@ def main(argv=None):
   parser.add_argument("--perturb", type=int, default=None)
   parser.add_argument("--ruin-size", type=int, default=None)
   parser.add_argument("--perturb-moves", type=int, default=None)
+  parser.add_argument("--others", type=int, default=None)
+  parser.add_argument("--team-moves", default=None,
+                      action=argparse.BooleanOptionalAction,
+                      help="price moves by the team (default: the config's)")
   parser.add_argument("--pad-agents", action="store_true",
                       help="one call for all instances, agents padded with "
                       "agent_mask (default: one call per number of salesmen)")
@@ -235,7 +239,8 @@ def main(argv=None):
 
   overrides = {name: getattr(args, name) for name in
                ("restarts", "rounds", "moves_per_point", "candidates",
-                "neighbours", "perturb", "ruin_size", "perturb_moves")
+                "neighbours", "perturb", "ruin_size", "perturb_moves",
+                "others", "team_moves")
                if getattr(args, name) is not None}
   config = dataclasses.replace(routing.RoutingConfig(objective="cycle"),
                                **overrides)
@@ -249,7 +254,8 @@ def main(argv=None):
         f"moves_per_point={config.moves_per_point} "
         f"candidates={config.candidates} neighbours={config.neighbours} "
         f"perturb={config.perturb} ruin_size={config.ruin_size} "
-        f"perturb_moves={config.perturb_moves}")
+        f"perturb_moves={config.perturb_moves} others={config.others} "
+        f"team_moves={config.team_moves}")
   calls = 1 if args.pad_agents else len({i.salesmen for i in instances})
   print(f"{calls} batched call(s): {batch} rows ({len(instances)} instances x "
         f"{args.seeds} keys), compile {compile_s:.1f} s, warm {run_s:.2f} s "

@@ -14,11 +14,11 @@ _TSP = TSPConfig(population=3, children=2, steps=0, steps_per_node=4,
                  moves_per_round=4, kick_span=3, chunk=16)
 
 
-def _config(objective="path", rounds=2):
+def _config(objective="path", rounds=2, team=True):
   return routing.RoutingConfig(objective=objective, restarts=2, kmeans_iters=3,
                                rounds=rounds, moves_per_point=2, candidates=4,
                                neighbours=4, perturb=2, ruin_size=3,
-                               perturb_moves=2, tsp=_TSP)
+                               perturb_moves=2, team_moves=team, tsp=_TSP)
 
 
 def team(rng, batch, n, k, shared=False):
@@ -72,13 +72,14 @@ def check_routes(out, b, pts_mask, agent_mask, travel, speed, objective):
                              rtol=0)
 
 
-def test_routes_are_valid_and_never_worse_than_the_start():
+@pytest.mark.parametrize("team_moves", [False, True])
+def test_routes_are_valid_and_never_worse_than_the_start(team_moves):
   rng = np.random.default_rng(0)
   pts, starts, speed = team(rng, 3, 11, 3)
   pts[2], starts[2] = pts[0], np.broadcast_to(starts[0, :1], (3, 2))  # shared start
   keys = jax.random.split(jax.random.key(1), 3)
   out, start = routing.solve_with_start(pts, starts, speed, keys,
-                                        config=_config())
+                                        config=_config(team=team_moves))
   travel = travel_matrix(pts, starts)
   for b in range(3):
     check_routes(out, b, np.ones(11, bool), np.ones(3, bool), travel[b],
@@ -205,6 +206,12 @@ def test_bad_config_names_the_field():
   with pytest.raises(ValueError, match="config.restarts"):
     routing.solve(pts, starts, speed, jax.random.key(0),
                   config=routing.RoutingConfig(restarts=0))
+  with pytest.raises(ValueError, match="config.others"):
+    routing.solve(pts, starts, speed, jax.random.key(0),
+                  config=routing.RoutingConfig(others=-1))
+  with pytest.raises(ValueError, match="config.team_moves"):
+    routing.solve(pts, starts, speed, jax.random.key(0),
+                  config=routing.RoutingConfig(team_moves=1))
 
 
 def test_masked_agent_never_takes_a_point_even_at_distance_zero():

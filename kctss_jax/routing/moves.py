@@ -1,18 +1,28 @@
 """Inter-route moves on the team's finishing time, on linked-list routes.
 
 Each step looks at the slowest route a (largest time, lowest index on ties)
-and at its ``candidates`` points whose removal saves the most length. For each
-such point p it prices:
+and at its ``candidates`` points whose removal saves the most length, and
+optionally at the ``others`` points of the other routes whose removal saves
+the most time. For each such point p (of route a_p) it prices:
 
 * relocate: p moves next to one of its nearest nodes (after it or after its
   predecessor), after any start, or after any route's last node, in any route
-  b (b = a is an intra-route move);
+  b (b = a_p is an intra-route move);
 * swap: p trades places with a nearby point q of another route.
 
-Every price uses the routes' own agents' speeds. The move that gives the
-smallest ``max(new time of a, new time of b)`` is applied if that is below
-a's time: the pair's finishing time drops and no other route changes, so the
-makespan never grows. A step costs O(candidates * (neighbours + K)).
+Every price uses the routes' own agents' speeds. Two ways to choose:
+
+* by the pair: the move that gives the smallest ``max(new time of a_p, new
+  time of b)`` is applied if that is below a's time: the pair's finishing
+  time drops and no other route changes, so the makespan never grows;
+* by the team: each move's new team makespan (the pair's new times and the
+  largest time of the other routes) and its change of the total time; the
+  move with the smallest makespan, then the smallest total, is applied if
+  the team's (makespan, total) drops. Where the pair falls below another
+  route's time, many moves give the same makespan; the one that shortens
+  the team most is taken, not the one that empties the pair most.
+
+A step costs O(C * (neighbours + K)) for C examined points, not O(N).
 """
 from __future__ import annotations
 
@@ -50,32 +60,48 @@ def _hop(dist, objective: str, x, y, b):
   return jnp.where(y >= 0, dist[x, jnp.maximum(y, 0)], end)
 
 
-def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, hop):
-  """The ``num`` points of route a whose removal saves the most length.
+def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, hop,
+              speed, amask, others: int = 0):
+  """The points whose removal saves the most: route a's, then the others'.
+
+  The ``num`` points of route a whose removal saves the most length, then
+  (``others`` > 0) the ``others`` points of the other valid agents' routes
+  whose removal saves the most time (length over the owner's speed).
 
   Returns:
     has (C,) bool real candidates; p (C,) their nodes; up, wp (C,) their
-    predecessors and successors; rp (C,) the length each removal saves.
+    predecessors and successors; rp (C,) the length each removal saves;
+    pick (C,) their point indices; own (C,) their routes.
   """
   n = pmask.shape[0]
   nodes = k + jnp.arange(n)
-  mine = (owner[nodes] == a) & pmask
+  b = owner[nodes]
+  b_safe = jnp.maximum(b, 0)
   u, w = pred[nodes], succ[nodes]
   u_safe = jnp.maximum(u, 0)
-  rem = dist[u_safe, nodes] + hop(nodes, w, a) - hop(u_safe, w, a)
+  rem = dist[u_safe, nodes] + hop(nodes, w, b_safe) - hop(u_safe, w, b_safe)
+  mine = (b == a) & pmask
   score, pick = jax.lax.top_k(jnp.where(mine, rem, -_INF), num)
-  return jnp.isfinite(score), k + pick, u_safe[pick], w[pick], rem[pick], pick
+  if others > 0:
+    rest = (b >= 0) & (b != a) & amask[b_safe] & pmask
+    more, extra = jax.lax.top_k(jnp.where(rest, rem / speed[b_safe], -_INF),
+                                min(others, n))
+    score, pick = jnp.concatenate([score, more]), jnp.concatenate([pick, extra])
+  return (jnp.isfinite(score), k + pick, u_safe[pick], w[pick], rem[pick],
+          pick, b_safe[pick])
 
 
 def _relocations(dist, speed, amask, succ, pred, owner, length, near, cand,
-                 a, hop):
+                 hop):
   """Times of every relocation of a candidate after an anchor.
 
   Anchors: the candidate's nearest nodes, their predecessors, every start and
-  every route's last node. Returns (time (C, A), anchor c, its route b, its
-  successor x, the inserted length ins), all (C, A).
+  every route's last node. Returns (time (C, A) of the pair, anchor c, its
+  route b, its successor x, the inserted length ins, the change of the total
+  time delta), all (C, A).
   """
-  has, p, up, _, rp = cand
+  has, p, up, _, rp, a = cand
+  a = a[:, None]
   k, v = amask.shape[0], succ.shape[0]
   num = p.shape[0]
   near_pred = jnp.where(near >= 0, pred[jnp.maximum(near, 0)], -1)
@@ -94,20 +120,24 @@ def _relocations(dist, speed, amask, succ, pred, owner, length, near, cand,
   ins = (dist[c, p[:, None]] + hop(p[:, None], x, b_safe)
          - hop(c, x, b_safe))
   same = b == a
-  left = (length[a] - rp)[:, None]
-  t_same = (left + ins) / speed[a]
-  t_pair = jnp.maximum(left / speed[a], (length[b_safe] + ins) / speed[b_safe])
-  reloc = jnp.where(ok, jnp.where(same, t_same, t_pair), _INF)
-  return reloc, c, b_safe, x, ins
+  left = length[a] - rp[:, None]
+  t_a = jnp.where(same, left + ins, left) / speed[a]
+  t_b = (length[b_safe] + ins) / speed[b_safe]
+  reloc = jnp.where(ok, jnp.where(same, t_a, jnp.maximum(t_a, t_b)), _INF)
+  delta = jnp.where(same, (ins - rp[:, None]) / speed[a],
+                    ins / speed[b_safe] - rp[:, None] / speed[a])
+  return reloc, c, b_safe, x, ins, delta
 
 
-def _swaps(dist, speed, succ, pred, owner, length, near, cand, a, k: int, hop):
+def _swaps(dist, speed, succ, pred, owner, length, near, cand, k: int, hop):
   """Times of every swap of a candidate with a nearby point q of another route.
 
-  Returns (time (C, M), q, its route bq, q's predecessor uq and successor wq,
-  and the length changes delta_a, delta_b of the two routes), all (C, M).
+  Returns (time (C, M) of the pair, q, its route bq, q's predecessor uq and
+  successor wq, the length changes delta_a, delta_b of the two routes and the
+  change of the total time), all (C, M).
   """
-  has, p, up, wp, _ = cand
+  has, p, up, wp, _, a = cand
+  a = a[:, None]
   q = near
   q_safe = jnp.maximum(q, 0)
   bq = owner[q_safe]
@@ -122,19 +152,20 @@ def _swaps(dist, speed, succ, pred, owner, length, near, cand, a, k: int, hop):
   t_swap = jnp.maximum((length[a] + delta_a) / speed[a],
                        (length[bq_safe] + delta_b) / speed[bq_safe])
   swap = jnp.where(okq, t_swap, _INF)
-  return swap, q_safe, bq_safe, uq, wq, delta_a, delta_b
+  delta = delta_a / speed[a] + delta_b / speed[bq_safe]
+  return swap, q_safe, bq_safe, uq, wq, delta_a, delta_b, delta
 
 
 def _set_at(arr, i, val, when, drop):
   return arr.at[jnp.where(when, i, drop)].set(val, mode="drop")
 
 
-def _relocate(state, cand, reloc_parts, a, row, col, drop):
+def _relocate(state, cand, reloc_parts, row, col, drop):
   """The state with candidate ``row`` moved after anchor ``(row, col)``."""
   succ, pred, owner, length = state
-  _, p, up, wp, rp = cand
-  _, c, b_safe, x, ins = reloc_parts
-  pr, ur, wr = p[row], up[row], wp[row]
+  _, p, up, wp, rp, own = cand
+  _, c, b_safe, x, ins, _ = reloc_parts
+  pr, ur, wr, a = p[row], up[row], wp[row], own[row]
   cr, br, xr = c[row, col], b_safe[row, col], x[row, col]
   s1 = _set_at(succ, ur, wr, True, drop)
   p1 = _set_at(pred, wr, ur, wr >= 0, drop)
@@ -145,12 +176,12 @@ def _relocate(state, cand, reloc_parts, a, row, col, drop):
   return s1, p1, o1, l1
 
 
-def _swap(state, cand, swap_parts, a, row, col, drop):
-  """The state with candidate ``row`` (route a) and point ``(row, col)`` swapped."""
+def _swap(state, cand, swap_parts, row, col, drop):
+  """The state with candidate ``row`` and point ``(row, col)`` swapped."""
   succ, pred, owner, length = state
-  _, p, up, wp, _ = cand
-  _, q_safe, bq_safe, uq, wq, delta_a, delta_b = swap_parts
-  ps, us, ws = p[row], up[row], wp[row]
+  _, p, up, wp, _, own = cand
+  _, q_safe, bq_safe, uq, wq, delta_a, delta_b, _ = swap_parts
+  ps, us, ws, a = p[row], up[row], wp[row], own[row]
   qs, bs = q_safe[row, col], bq_safe[row, col]
   uqs, wqs = uq[row, col], wq[row, col]
   s2 = _set_at(_set_at(succ, us, qs, True, drop), qs, ws, True, drop)
@@ -163,16 +194,38 @@ def _swap(state, cand, swap_parts, a, row, col, drop):
   return s2, p2, o2, l2
 
 
+def _rest(time, x, y):
+  """Largest time over the routes other than x and y (broadcast), -inf if none."""
+  top = min(3, time.shape[0])
+  vals, idx = jax.lax.top_k(time, top)
+  out = jnp.full(jnp.broadcast_shapes(x.shape, y.shape), -_INF, time.dtype)
+  for j in reversed(range(top)):
+    out = jnp.where((idx[j] != x) & (idx[j] != y), vals[j], out)
+  return out
+
+
 def step(dist, speed, amask, pmask, nbr, state, objective: str,
-         candidates: int):
-  """One best move from the slowest route, if it lowers its pair's time.
+         candidates: int, others: int = 0, team: bool = False):
+  """One best move, if it improves the team.
+
+  The candidates: the slowest route's ``candidates`` points whose removal
+  saves the most length, then the ``others`` points of the other routes
+  whose removal saves the most time. With ``team`` False, a move is priced
+  by its pair's new finishing time, ``max(new time of a, new time of b)``,
+  and the lowest is taken where it is below the slowest route's time. With
+  ``team`` True, a move is priced by the team's new (makespan, total time):
+  the lowest makespan, then the lowest total, is taken where the team's
+  (makespan, total) drops, so a step may shorten the team without a new
+  makespan.
 
   Args:
     dist: (V, V) travel; speed: (K,) m/s; amask: (K,) bool; pmask: (N,) bool.
     nbr: (N, M) int32 from `neighbours`.
     state: (succ, pred, owner, length): (V,), (V,), (V,) int32, (K,) float32.
     objective: "path" or "cycle".
-    candidates: static points examined.
+    candidates: static points of the slowest route examined.
+    others: static points of the other routes examined.
+    team: static pricing, by the team (True) or by the pair (False).
 
   Returns:
     (state, took): the state after the step, and whether a move was taken
@@ -185,30 +238,46 @@ def step(dist, speed, amask, pmask, nbr, state, objective: str,
   t_a = time[a]
   hop = lambda x, y, b: _hop(dist, objective, x, y, b)
 
-  has, p, up, wp, rp, pick = _removals(dist, succ, pred, owner, pmask, a, k,
-                                       min(candidates, n), hop)
-  cand = (has, p, up, wp, rp)
+  has, p, up, wp, rp, pick, own = _removals(
+      dist, succ, pred, owner, pmask, a, k, min(candidates, n), hop, speed,
+      amask, others)
+  cand = (has, p, up, wp, rp, own)
   near = nbr[pick]                                # (C, M)
   reloc_parts = _relocations(dist, speed, amask, succ, pred, owner, length,
-                             near, cand, a, hop)
-  swap_parts = _swaps(dist, speed, succ, pred, owner, length, near, cand, a,
+                             near, cand, hop)
+  swap_parts = _swaps(dist, speed, succ, pred, owner, length, near, cand,
                       k, hop)
   reloc, swap = reloc_parts[0], swap_parts[0]
+  tol = 1e-6 * jnp.abs(t_a) + 1e-12
 
   flat = jnp.concatenate([reloc.reshape(-1), swap.reshape(-1)])
-  best = jnp.min(flat)
-  where = jnp.min(jnp.where(flat == best, jnp.arange(flat.shape[0]),
-                            flat.shape[0]))
+  if team:
+    own_c = own[:, None]
+    span = jnp.concatenate([
+        jnp.maximum(reloc, _rest(time, own_c, reloc_parts[2])).reshape(-1),
+        jnp.maximum(swap, _rest(time, own_c, swap_parts[2])).reshape(-1)])
+    delta = jnp.concatenate([reloc_parts[-1].reshape(-1),
+                             swap_parts[-1].reshape(-1)])
+    low = jnp.min(span)
+    eligible = span <= jnp.minimum(low, t_a) + tol
+    score = jnp.where(eligible, delta, _INF)
+    best = jnp.min(score)
+    where = jnp.min(jnp.where(eligible & (score == best),
+                              jnp.arange(flat.shape[0]), flat.shape[0]))
+    take = jnp.isfinite(t_a) & ((low < t_a - tol) | (best < -tol))
+  else:
+    best = jnp.min(flat)
+    where = jnp.min(jnp.where(flat == best, jnp.arange(flat.shape[0]),
+                              flat.shape[0]))
+    take = jnp.isfinite(t_a) & (best < t_a - tol)
   where = jnp.minimum(where, flat.shape[0] - 1)
-  tol = 1e-6 * jnp.abs(t_a) + 1e-12
-  take = jnp.isfinite(t_a) & (best < t_a - tol)
   is_swap = where >= reloc.size
   i_r = jnp.minimum(where, reloc.size - 1)
   i_s = jnp.clip(where - reloc.size, 0, swap.size - 1)
   drop = jnp.int32(k + n)                          # scatter index that is skipped
-  moved = _relocate(state, cand, reloc_parts, a, i_r // reloc.shape[1],
+  moved = _relocate(state, cand, reloc_parts, i_r // reloc.shape[1],
                     i_r % reloc.shape[1], drop)
-  swapped = _swap(state, cand, swap_parts, a, i_s // swap.shape[1],
+  swapped = _swap(state, cand, swap_parts, i_s // swap.shape[1],
                   i_s % swap.shape[1], drop)
   pick_ = lambda old, r1, r2: jnp.where(take, jnp.where(is_swap, r2, r1), old)
   return tuple(pick_(o, r1, r2) for o, r1, r2 in zip(state, moved, swapped)), take

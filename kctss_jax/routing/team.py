@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from kctss_jax import buckets, counter_rng, programs
+from kctss_jax.errors import fail
 from kctss_jax.ordered import ordered_sum
 from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
@@ -49,7 +50,8 @@ def _descend(dist, speed, amask, pmask, nbr, state, config, count):
   def body(carry):
     i, _, state = carry
     state, took = moves.step(dist, speed, amask, pmask, nbr, state,
-                             config.objective, config.candidates)
+                             config.objective, config.candidates,
+                             config.others, config.team_moves)
     return i + 1, took, state
 
   # A step that takes no move leaves the state as it is, so the descent ends.
@@ -273,6 +275,14 @@ def _finish(best, start, porder, aorder, speed_mps, agent_mask):
           finish(*start, porder, aorder, speed_mps, agent_mask))
 
 
+def _check_search(config) -> None:
+  """Refuses search settings `validate.check_config` does not cover."""
+  if not isinstance(config.others, int) or config.others < 0:
+    fail("config.others", f"must be an int >= 0, got {config.others!r}")
+  if not isinstance(config.team_moves, bool):
+    fail("config.team_moves", f"must be a bool, got {config.team_moves!r}")
+
+
 def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
          travel_m, config):
   """The whole search on checked arrays; a few host reads between rounds."""
@@ -293,6 +303,7 @@ def solve_with_start(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
   """
   config = RoutingConfig() if config is None else config
   validate.check_config(config)
+  _check_search(config)
   validate.check_inputs(points_xy, starts_xy, speed_mps, point_mask,
                          agent_mask, travel_m)
   points_xy = jnp.asarray(points_xy, jnp.float32)

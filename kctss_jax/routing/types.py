@@ -36,6 +36,11 @@ class RoutingConfig:
       (the trip count follows each instance's own size, not its padding).
     candidates: points of the slowest route examined per move (those whose
       removal saves the most length).
+    others: points of the other routes examined per move (those whose
+      removal saves the most time).
+    team_moves: price each move by the team's new (makespan, total time)
+      and take it where that drops (`moves.step`), instead of by its pair
+      of routes' new finishing time.
     neighbours: nearest nodes per point; a point is inserted next to one of
       them (or after any start, or at any route's end), so a move costs
       O(candidates * (neighbours + K)), not O(N).
@@ -60,12 +65,14 @@ class RoutingConfig:
   kmeans_iters: int = 12
   rounds: int = 3
   moves_per_point: int = 2
-  candidates: int = 16
-  neighbours: int = 10
+  candidates: int = 12
+  neighbours: int = 8
   improve_steps: int = 8
   perturb: int = 15
-  ruin_size: int = 10
+  ruin_size: int = 25
   perturb_moves: int = 5
+  others: int = 0
+  team_moves: bool = True
   ga_start: bool = False
   tsp_capacity: int | None = None
   tsp: tsp.TSPConfig = dataclasses.field(default_factory=_route_tsp)
