@@ -158,9 +158,13 @@ def routing_config(objective: str) -> routing.RoutingConfig:
 
   The same for every waypoint capacity: the core sizes its route ordering
   from the routes themselves, so a scenario and its row in a padded batch
-  route the same way.
+  route the same way. Moves priced by the pair of routes they change and
+  ruins of 10 points (`routing.solve`'s defaults price by the whole team
+  with ruins of 25): on the `kctss` batch the team's pricing ended plans
+  about 6% later (makespan 111.5 s against 105.2 s).
   """
-  return routing.RoutingConfig(objective=objective)
+  return routing.RoutingConfig(objective=objective, team_moves=False,
+                               ruin_size=10, candidates=16, neighbours=10)
 
 
 def solve(batch, alloc, dist, keys, config: routing.RoutingConfig):

@@ -53,8 +53,9 @@ class RoutingConfig:
     ruin_size: points removed and reinserted by one perturbation.
     perturb_moves: most inter-route moves after a perturbation.
     tsp_capacity: longest route (points) that is re-ordered; longer routes
-      keep the order the moves gave them. None: up to 511 points (the TSP's
-      512 nodes). Each round orders at the longest route's size, rounded up
+      keep the order the moves gave them. None: up to `order.MAX_ROUTE`
+      (4095) points with `tsp.improve`, 511 (`order.MAX_GA_ROUTE`) for the
+      GA start. Each round orders at the longest route's size, rounded up
       to a power of two, so the cost follows the routes, not the padding.
     tsp: settings of `tsp.solve` for ``ga_start`` (its objective is
       replaced by ``objective``) and the neighbour count of `tsp.improve`;
