@@ -248,12 +248,26 @@ def forget() -> None:
       stored._runners.clear()  # pylint: disable=protected-access
 
 
-def _load(path: str):
-  """The runner stored at ``path``, or None when it is missing or unreadable."""
+def _read(path: str) -> bytes | None:
+  """The bytes of ``path``, or None when it cannot be read."""
   try:
     with open(path, "rb") as f:
-      data = f.read()
+      return f.read()
   except OSError:
+    return None
+
+
+def _remove(path: str) -> None:
+  try:
+    os.remove(path)
+  except OSError:
+    pass
+
+
+def _load(path: str):
+  """The runner stored at ``path``, or None when it is missing or unreadable."""
+  data = _read(path)
+  if data is None:
     return None
   try:
     if not data.startswith(_FORMAT):
@@ -263,10 +277,7 @@ def _load(path: str):
     out_tree = pickle.loads(data[start + 8:start + 8 + size])
     exported = jax_export.deserialize(bytearray(data[start + 8 + size:]))
   except Exception:  # noqa: BLE001 (a damaged entry is traced again)
-    try:
-      os.remove(path)
-    except OSError:
-      pass
+    _remove(path)
     return None
   _count("loaded")
   return _Runner(path, exported, out_tree)
@@ -334,22 +345,15 @@ def _machine_digest() -> bytes:
 
 def _load_executable(path: str):
   """The executable stored at ``path`` for this CPU, or None."""
-  try:
-    with open(path, "rb") as f:
-      data = f.read()
-  except OSError:
-    return None
+  data = _read(path)
   head = _EXE_FORMAT + _machine_digest()
-  if not data.startswith(head):
+  if data is None or not data.startswith(head):
     return None                   # another machine's (or format's): compile
   try:
     blob, in_tree, out_tree = pickle.loads(data[len(head):])
     compiled = serialize_executable.deserialize_and_load(blob, in_tree, out_tree)
   except Exception:  # noqa: BLE001 (a damaged entry is compiled again)
-    try:
-      os.remove(path)
-    except OSError:
-      pass
+    _remove(path)
     return None
   _count("executables")
   return compiled

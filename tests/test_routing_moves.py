@@ -52,15 +52,7 @@ def reference_perturb(dist, speed, routes, removed, objective):
 def test_perturb_matches_numpy_reference(objective):
   rng = np.random.default_rng(7 if objective == "path" else 8)
   k, n, size = 3, 9, 4
-  xy = rng.random((k + n, 2)) * 100
-  dist = np.linalg.norm(xy[:, None] - xy[None], axis=-1).astype(np.float32)
-  speed = rng.uniform(0.5, 2.0, k).astype(np.float32)
-  assign = rng.integers(0, k, n)
-  routes = [rng.permutation(np.flatnonzero(assign == a)).tolist()
-            for a in range(k)]
-  table = np.full((k, n), -1, np.int32)
-  for a, r in enumerate(routes):
-    table[a, :len(r)] = r
+  dist, speed, routes, table = _random_team(rng, k, n, n)
   pmask, amask = jnp.ones(n, bool), jnp.ones(k, bool)
   seed = jnp.array([3, 11], jnp.uint32)
 
