@@ -223,6 +223,26 @@ def _committed(name, file):
   return path
 
 
+def test_committed_table1_has_both_routings_on_the_same_trials():
+  summary = json.load(open(_committed("table1", "summary.json")))
+  parts = summary["routings"]
+  assert set(parts) == {"paper", "minmax"}
+  for part in parts.values():
+    assert len(part["completion_time_s"]) == summary["trials"]
+    times = np.array(part["completion_time_s"], float)[np.array(part["complete"])]
+    assert part["mean_s"] == pytest.approx(times.mean())
+  # The top-level figures are the paper routing's.
+  assert summary["mean_s"] == parts["paper"]["mean_s"]
+  with open(_committed("table1", "table1.csv")) as f:
+    rows = list(csv.DictReader(f))
+  for routing in ("paper", "minmax"):
+    got = [float(r["completion_time_s"]) for r in rows if r["routing"] == routing]
+    assert got == pytest.approx(parts[routing]["completion_time_s"])
+  text = open(_committed("table1", "table1.md")).read()
+  assert "(paper routing), mission simulation" in text
+  assert "(minmax routing), mission simulation" in text
+
+
 def test_committed_maps_have_every_map_with_the_paper_routing():
   summary = json.load(open(_committed("maps", "summary.json")))
   rows = summary["rows"]
