@@ -41,7 +41,6 @@ import jax
 from jax import export as jax_export
 from jax.experimental import serialize_executable
 
-
 from kctss_jax import durable
 
 FOLDER = "programs"
@@ -305,7 +304,7 @@ class _Runner:
 
     Loaded from the ``.jaxexe`` file beside the program when it is there and
     was compiled on this machine's CPU; else compiled (through the
-    compilation cache) and stored there.
+    compilation cache) and stored there unless that cache supplied it.
     """
     if self._executable is not None:
       return self._executable

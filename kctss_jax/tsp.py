@@ -732,13 +732,10 @@ def _improve(dist, mask, tours, steps_per_node: int, objective: str,
              kick_span: int = 8):
   """`improve`'s traced body."""
   mask = jnp.asarray(mask, bool)
-  if kicks_per_node:
-    out = jax.vmap(lambda d, m, t, k: _improve_one(
-        d, m, t, steps_per_node, objective, neighbours, k, kicks_per_node,
-        kick_span))(dist, mask, tours, keys)
-  else:
-    out = jax.vmap(lambda d, m, t: _improve_one(
-        d, m, t, steps_per_node, objective, neighbours))(dist, mask, tours)
+  # keys is None (no leaves) without kicks.
+  out = jax.vmap(lambda d, m, t, k: _improve_one(
+      d, m, t, steps_per_node, objective, neighbours, k, kicks_per_node,
+      kick_span))(dist, mask, tours, keys)
   return out, tour_length(dist, out, mask.at[:, 0].set(True), objective)
 
 
@@ -790,7 +787,7 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
     raise ValueError("keys: needed for kicks_per_node > 0")
   if not kicks_per_node:
     keys = None
-  if _traced(dist, mask, tours, *(() if keys is None else (keys,))):
+  if _traced(dist, mask, tours, keys):
     return _improve(dist, mask, tours, steps_per_node, objective, neighbours,
                     keys, kicks_per_node, kick_span)
   return _improve_jit(dist, mask, tours, steps_per_node=steps_per_node,

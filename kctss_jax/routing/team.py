@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 
 from kctss_jax import buckets, counter_rng, programs
-from kctss_jax.errors import fail
 from kctss_jax.ordered import ordered_sum
 from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
@@ -275,14 +274,6 @@ def _finish(best, start, porder, aorder, speed_mps, agent_mask):
           finish(*start, porder, aorder, speed_mps, agent_mask))
 
 
-def _check_search(config) -> None:
-  """Refuses search settings `validate.check_config` does not cover."""
-  if not isinstance(config.others, int) or config.others < 0:
-    fail("config.others", f"must be an int >= 0, got {config.others!r}")
-  if not isinstance(config.team_moves, bool):
-    fail("config.team_moves", f"must be a bool, got {config.team_moves!r}")
-
-
 def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
          travel_m, config):
   """The whole search on checked arrays; a few host reads between rounds."""
@@ -303,7 +294,6 @@ def solve_with_start(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
   """
   config = RoutingConfig() if config is None else config
   validate.check_config(config)
-  _check_search(config)
   validate.check_inputs(points_xy, starts_xy, speed_mps, point_mask,
                          agent_mask, travel_m)
   points_xy = jnp.asarray(points_xy, jnp.float32)

@@ -22,12 +22,14 @@ def check_config(config) -> None:
     if not isinstance(value, int) or value < 1:
       fail(f"config.{name}", f"must be an int >= 1, got {value!r}")
   for name in ("kmeans_iters", "moves_per_point", "rounds", "perturb",
-               "perturb_moves"):
+               "perturb_moves", "others"):
     value = getattr(config, name)
     if not isinstance(value, int) or value < 0:
       fail(f"config.{name}", f"must be an int >= 0, got {value!r}")
-  if not isinstance(config.ga_start, bool):
-    fail("config.ga_start", f"must be a bool, got {config.ga_start!r}")
+  for name in ("ga_start", "team_moves"):
+    value = getattr(config, name)
+    if not isinstance(value, bool):
+      fail(f"config.{name}", f"must be a bool, got {value!r}")
   check_capacity(config)
 
 

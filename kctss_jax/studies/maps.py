@@ -126,11 +126,13 @@ def _check_kept(batch, keys, kept, names, routing):
     ValueError: when a map's waypoints or planned values differ.
   """
   plan = plan_batch(batch, keys, PlannerConfig(routing=routing))
+  counts = np.asarray(plan.waypoint_mask).sum(axis=1)
+  makespan, waf = np.asarray(plan.makespan_s), np.asarray(plan.waf)
   worst = 0.0
   for i, name in enumerate(names):
     row = kept[(name, routing)]
-    waypoints = int(np.asarray(plan.waypoint_mask[i]).sum())
-    got = np.array([float(plan.makespan_s[i]), float(plan.waf[i])])
+    waypoints = int(counts[i])
+    got = np.array([float(makespan[i]), float(waf[i])])
     want = np.array([row["planned_makespan_s"], row["planned_waf"]])
     diff = float(np.max(np.abs(got - want)))
     if waypoints != row["waypoints"] or not np.allclose(got, want, rtol=1e-6, atol=1e-6):
@@ -196,7 +198,7 @@ def run(out_dir: str = "results", *, quick: bool = False,
       else:
         raise ValueError(f"keep_from: {keep_from!r} lacks {routing} rows of maps run here")
   path = common.study_dir(out_dir, NAME)
-  md_rows, csv_rows, rows = [], [], []
+  md_rows, rows = [], []
   figures, timings = [], {}
   for routing in routings:
     config = MissionConfig(mode="coverage", dt_s=0.5, p_detect=1.0,
@@ -219,7 +221,6 @@ def run(out_dir: str = "results", *, quick: bool = False,
                  complete=bool(res.complete[i]), mission_waf=float(res.waf[i]),
                  replans=int(res.replans[i]))
       rows.append(row)
-      csv_rows.append(tuple(row.values()))
       figures.append(_map_figure(path, s, p_i, row, k))
   fresh = {(r["map"], r["routing"]) for r in rows}
   for key, row in kept.items():
