@@ -186,7 +186,8 @@ def solve(batch, alloc, dist, keys, config: routing.RoutingConfig):
   Args:
     batch: batched `Scenario`.
     alloc: its `stages.Allocation`.
-    dist: (B, K + Wp, K + Wp) from `travel`.
+    dist: (B, K + Wp, K + Wp) from `travel` (equal to its transpose and 0
+      on masked rows and columns, as the core is promised).
     keys: (B,) PRNG keys, one per scenario.
     config: `routing.RoutingConfig`.
 
@@ -194,9 +195,11 @@ def solve(batch, alloc, dist, keys, config: routing.RoutingConfig):
     (routes, start): two batched `routing.Routes` (the result and the start
     it improved).
   """
+  # `travel` is symmetric bit for bit (every entry is a sum of the same two
+  # terms either way round, or the min of such) and 0 on masked rows.
   return routing.solve_arrays(
       alloc.xy, batch.agents_xy, batch.speed_mps, keys, alloc.mask,
-      batch.agent_mask, dist, config)
+      batch.agent_mask, dist, config, travel_ready=True)
 
 
 def _reassign_one(scenario, cov, alloc, assignment):

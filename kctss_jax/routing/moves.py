@@ -60,13 +60,35 @@ def _hop(dist, objective: str, x, y, b):
   return jnp.where(y >= 0, dist[x, jnp.maximum(y, 0)], end)
 
 
-def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, hop,
+def _savings_at(dist, succ, pred, owner, nodes, hop):
+  """Length saved by taking each of ``nodes`` (any shape) out of its route."""
+  b_safe = jnp.maximum(owner[nodes], 0)
+  u_safe = jnp.maximum(pred[nodes], 0)
+  w = succ[nodes]
+  return dist[u_safe, nodes] + hop(nodes, w, b_safe) - hop(u_safe, w, b_safe)
+
+
+def savings(dist: jax.Array, state, k: int, objective: str) -> jax.Array:
+  """(N,) float32 length each point's removal saves from its route.
+
+  ``dist[pred, p] + hop(p, succ) - hop(pred, succ)`` of every point p (node
+  ``k + i``) from the links of ``state`` (`step`'s); a value of a point in
+  no route is never read.
+  """
+  succ, pred, owner, _ = state
+  hop = lambda x, y, b: _hop(dist, objective, x, y, b)
+  nodes = k + jnp.arange(succ.shape[0] - k)
+  return _savings_at(dist, succ, pred, owner, nodes, hop)
+
+
+def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, rem,
               speed, amask, others: int = 0):
   """The points whose removal saves the most: route a's, then the others'.
 
   The ``num`` points of route a whose removal saves the most length, then
   (``others`` > 0) the ``others`` points of the other valid agents' routes
   whose removal saves the most time (length over the owner's speed).
+  ``rem`` (N,) is `savings` of the current links.
 
   Returns:
     has (C,) bool real candidates; p (C,) their nodes; up, wp (C,) their
@@ -79,7 +101,6 @@ def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, hop,
   b_safe = jnp.maximum(b, 0)
   u, w = pred[nodes], succ[nodes]
   u_safe = jnp.maximum(u, 0)
-  rem = dist[u_safe, nodes] + hop(nodes, w, b_safe) - hop(u_safe, w, b_safe)
   mine = (b == a) & pmask
   score, pick = jax.lax.top_k(jnp.where(mine, rem, -_INF), num)
   if others > 0:
@@ -92,7 +113,7 @@ def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, hop,
 
 
 def _relocations(dist, speed, amask, succ, pred, owner, length, near, cand,
-                 hop):
+                 hop, symmetric: bool = False):
   """Times of every relocation of a candidate after an anchor.
 
   Anchors: the candidate's nearest nodes, their predecessors, every start and
@@ -117,8 +138,9 @@ def _relocations(dist, speed, amask, succ, pred, owner, length, near, cand,
   ok = (has[:, None] & (anchor >= 0) & (b >= 0) & amask[b_safe]
         & (anchor != p[:, None]) & (anchor != up[:, None]))
   x = succ[c]
-  ins = (dist[c, p[:, None]] + hop(p[:, None], x, b_safe)
-         - hop(c, x, b_safe))
+  # dist[c, p] (as the rows dist[p, c] where the travel is symmetric).
+  into = dist[p[:, None], c] if symmetric else dist[c, p[:, None]]
+  ins = (into + hop(p[:, None], x, b_safe) - hop(c, x, b_safe))
   same = b == a
   left = length[a] - rp[:, None]
   t_a = jnp.where(same, left + ins, left) / speed[a]
@@ -206,6 +228,22 @@ def _rest(time, x, y):
 
 def step(dist, speed, amask, pmask, nbr, state, objective: str,
          candidates: int, others: int = 0, team: bool = False):
+  """One best move, if it improves the team: `step_with_savings` with the
+  savings computed from ``state``.
+
+  Returns:
+    (state, took), as `step_with_savings`.
+  """
+  k = amask.shape[0]
+  rem = savings(dist, state, k, objective)
+  state, took, _ = step_with_savings(dist, speed, amask, pmask, nbr, state,
+                                     rem, objective, candidates, others, team)
+  return state, took
+
+
+def step_with_savings(dist, speed, amask, pmask, nbr, state, rem,
+                      objective: str, candidates: int, others: int = 0,
+                      team: bool = False, symmetric: bool = False):
   """One best move, if it improves the team.
 
   The candidates: the slowest route's ``candidates`` points whose removal
@@ -222,14 +260,21 @@ def step(dist, speed, amask, pmask, nbr, state, objective: str,
     dist: (V, V) travel; speed: (K,) m/s; amask: (K,) bool; pmask: (N,) bool.
     nbr: (N, M) int32 from `neighbours`.
     state: (succ, pred, owner, length): (V,), (V,), (V,) int32, (K,) float32.
+    rem: (N,) float32 `savings` of ``state`` (kept up to date here: a move
+      changes the links of at most six nodes, so only their savings are
+      computed again, a step costing O(C * (neighbours + K)) gathers from
+      ``dist`` instead of O(N)).
     objective: "path" or "cycle".
     candidates: static points of the slowest route examined.
     others: static points of the other routes examined.
     team: static pricing, by the team (True) or by the pair (False).
+    symmetric: static; True promises ``dist`` equals its transpose, so its
+      columns are read as rows (the same result, fewer cache misses).
 
   Returns:
-    (state, took): the state after the step, and whether a move was taken
-    (when not, the state is unchanged and so would be every later step's).
+    (state, took, rem): the state after the step, whether a move was taken
+    (when not, the state is unchanged and so would be every later step's),
+    and the savings of the new state (equal to `savings` of it).
   """
   succ, pred, owner, length = state
   k, n = amask.shape[0], pmask.shape[0]
@@ -239,12 +284,12 @@ def step(dist, speed, amask, pmask, nbr, state, objective: str,
   hop = lambda x, y, b: _hop(dist, objective, x, y, b)
 
   has, p, up, wp, rp, pick, own = _removals(
-      dist, succ, pred, owner, pmask, a, k, min(candidates, n), hop, speed,
+      dist, succ, pred, owner, pmask, a, k, min(candidates, n), rem, speed,
       amask, others)
   cand = (has, p, up, wp, rp, own)
   near = nbr[pick]                                # (C, M)
   reloc_parts = _relocations(dist, speed, amask, succ, pred, owner, length,
-                             near, cand, hop)
+                             near, cand, hop, symmetric)
   swap_parts = _swaps(dist, speed, succ, pred, owner, length, near, cand,
                       k, hop)
   reloc, swap = reloc_parts[0], swap_parts[0]
@@ -280,4 +325,21 @@ def step(dist, speed, amask, pmask, nbr, state, objective: str,
   swapped = _swap(state, cand, swap_parts, i_s // swap.shape[1],
                   i_s % swap.shape[1], drop)
   pick_ = lambda old, r1, r2: jnp.where(take, jnp.where(is_swap, r2, r1), old)
-  return tuple(pick_(o, r1, r2) for o, r1, r2 in zip(state, moved, swapped)), take
+  new = tuple(pick_(o, r1, r2) for o, r1, r2 in zip(state, moved, swapped))
+  # The nodes whose links the move changes (a relocation five, a swap six);
+  # the savings of every other point stay as they were.
+  row_r, col_r = i_r // reloc.shape[1], i_r % reloc.shape[1]
+  row_s, col_s = i_s // swap.shape[1], i_s % swap.shape[1]
+  touched_r = jnp.stack([p[row_r], up[row_r], wp[row_r],
+                         reloc_parts[1][row_r, col_r],
+                         reloc_parts[3][row_r, col_r], jnp.int32(-1)])
+  touched_s = jnp.stack([p[row_s], up[row_s], wp[row_s],
+                         swap_parts[1][row_s, col_s],
+                         swap_parts[3][row_s, col_s],
+                         swap_parts[4][row_s, col_s]])
+  touched = jnp.where(is_swap, touched_s, touched_r).astype(jnp.int32)
+  fresh = _savings_at(dist, new[0], new[1], new[2], jnp.maximum(touched, 0),
+                      hop)
+  slot = jnp.where(touched >= k, touched - k, n)
+  rem = rem.at[slot].set(fresh, mode="drop")
+  return new, take, rem

@@ -53,14 +53,22 @@ def cluster(dist: jax.Array, pmask: jax.Array, seed: jax.Array,
   return (k + pick).astype(jnp.int32), score > -_INF
 
 
-def _remove(dist, objective, state, p, when):
-  """The state with node p out of its route (when ``when``)."""
+def _out_lengths(dist, objective: str, succ, owner):
+  """(V,) length of every node's hop to its successor (``_hop`` of it)."""
+  c = jnp.arange(succ.shape[0])
+  return _hop(dist, objective, c, succ, jnp.maximum(owner, 0))
+
+
+def _remove(dist, objective, state, out, p, when):
+  """The state with node p out of its route (when ``when``), and ``out``
+  (`_out_lengths` of the links) kept up to date."""
   succ, pred, owner, length = state
   drop = succ.shape[0]
   u, w, a = pred[p], succ[p], owner[p]
   u_safe, a_safe = jnp.maximum(u, 0), jnp.maximum(a, 0)
+  hop_uw = _hop(dist, objective, u_safe, w, a_safe)
   saved = (dist[u_safe, p] + _hop(dist, objective, p, w, a_safe)
-           - _hop(dist, objective, u_safe, w, a_safe))
+           - hop_uw)
   on = when & (a >= 0)
   at = lambda i, cond: jnp.where(on & cond, i, drop)
   succ = succ.at[at(u_safe, True)].set(w, mode="drop")
@@ -70,11 +78,20 @@ def _remove(dist, objective, state, p, when):
   owner = owner.at[at(p, True)].set(-1, mode="drop")
   length = length.at[jnp.where(on, a_safe, length.shape[0])].add(
       -saved, mode="drop")
-  return succ, pred, owner, length, on
+  out = out.at[at(u_safe, True)].set(hop_uw, mode="drop")
+  out = out.at[at(p, True)].set(_hop(dist, objective, p, jnp.int32(-1),
+                                     jnp.int32(0)), mode="drop")
+  return (succ, pred, owner, length), out, on
 
 
-def _insert(dist, speed, amask, objective, state, p, when):
-  """The state with node p inserted at its best place (when ``when``)."""
+def _insert(dist, speed, amask, objective, state, out, p, when,
+            symmetric: bool = False):
+  """The state with node p inserted at its best place (when ``when``), and
+  ``out`` (`_out_lengths` of the links) kept up to date.
+
+  With ``symmetric`` (static; ``dist`` equal to its transpose) the column
+  ``dist[:, p]`` is read as the row ``dist[p]``: the same values.
+  """
   succ, pred, owner, length = state
   v, k = succ.shape[0], amask.shape[0]
   c = jnp.arange(v)
@@ -82,8 +99,8 @@ def _insert(dist, speed, amask, objective, state, p, when):
   b_safe = jnp.maximum(b, 0)
   ok = (b >= 0) & amask[b_safe] & (c != p)
   x = succ
-  ins = (dist[c, p] + _hop(dist, objective, p, x, b_safe)
-         - _hop(dist, objective, c, x, b_safe))
+  into = dist[p] if symmetric else dist[:, p]
+  ins = (into + _hop(dist, objective, p, x, b_safe) - out)
   time = jnp.where(amask, length / speed, 0.0)
   rest = jnp.max(time)
   t_new = (length[b_safe] + ins) / speed[b_safe]
@@ -104,7 +121,10 @@ def _insert(dist, speed, amask, objective, state, p, when):
   pred = pred.at[at(jnp.maximum(xr, 0), xr >= 0)].set(p, mode="drop")
   owner = owner.at[at(p, True)].set(br, mode="drop")
   length = length.at[jnp.where(on, br, k)].add(ins[cr], mode="drop")
-  return succ, pred, owner, length
+  out = out.at[at(cr, True)].set(into[cr], mode="drop")
+  out = out.at[at(p, True)].set(_hop(dist, objective, p, xr, br),
+                                mode="drop")
+  return (succ, pred, owner, length), out
 
 
 def ruin_count(seed: jax.Array, counter: jax.Array, low: int,
@@ -122,7 +142,7 @@ def ruin_count(seed: jax.Array, counter: jax.Array, low: int,
 
 
 def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
-            size: int, active=True, count=None):
+            size: int, active=True, count=None, symmetric: bool = False):
   """One ruin and recreate of the team's routes.
 
   Args:
@@ -134,6 +154,8 @@ def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
     active: () bool; False leaves the state as it is.
     count: () int32 points removed (the first ``count`` of the ruin's
       ``size``, nearest to its seed); None: ``size``.
+    symmetric: static; True promises ``dist`` equals its transpose, so its
+      columns are read as rows (the same result, fewer cache misses).
 
   Returns:
     The state after the perturbation: every removed point is back in a
@@ -144,15 +166,23 @@ def perturb(dist, speed, amask, pmask, state, seed, counter, objective: str,
   if count is not None:
     valid = valid & (jnp.arange(nodes.shape[0]) < count)
 
-  def out(i, carry):
-    st, took = carry
-    *st, on = _remove(dist, objective, st, nodes[i], valid[i])
-    return tuple(st), took.at[i].set(on)
+  # Every node's hop to its successor, computed once and then kept up to
+  # date by each removal and insertion (an insertion prices every place
+  # from it).
+  hops = _out_lengths(dist, objective, state[0], state[2])
 
-  state, took = jax.lax.fori_loop(
-      0, nodes.shape[0], out, (state, jnp.zeros(nodes.shape, bool)))
+  def take_out(i, carry):
+    st, hops, took = carry
+    st, hops, on = _remove(dist, objective, st, hops, nodes[i], valid[i])
+    return st, hops, took.at[i].set(on)
 
-  def back(i, st):
-    return _insert(dist, speed, amask, objective, st, nodes[i], took[i])
+  state, hops, took = jax.lax.fori_loop(
+      0, nodes.shape[0], take_out,
+      (state, hops, jnp.zeros(nodes.shape, bool)))
 
-  return jax.lax.fori_loop(0, nodes.shape[0], back, state)
+  def back(i, carry):
+    st, hops = carry
+    return _insert(dist, speed, amask, objective, st, hops, nodes[i],
+                   took[i], symmetric)
+
+  return jax.lax.fori_loop(0, nodes.shape[0], back, (state, hops))[0]

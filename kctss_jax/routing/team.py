@@ -10,6 +10,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from kctss_jax import buckets, counter_rng, programs
 from kctss_jax.ordered import ordered_sum
@@ -40,22 +41,26 @@ def _better(m1, t1, m2, t2):
   return (m1 < m2) | ((m1 == m2) & (t1 < t2))
 
 
-def _descend(dist, speed, amask, pmask, nbr, state, config, count):
+def _descend(dist, speed, amask, pmask, nbr, state, config, count,
+             symmetric: bool = False):
   """Inter-route moves from ``state`` until none helps or ``count`` steps."""
   def cond(carry):
-    i, took, _ = carry
+    i, took, _, _ = carry
     return (i < count) & took
 
   def body(carry):
-    i, _, state = carry
-    state, took = moves.step(dist, speed, amask, pmask, nbr, state,
-                             config.objective, config.candidates,
-                             config.others, config.team_moves)
-    return i + 1, took, state
+    i, _, state, rem = carry
+    state, took, rem = moves.step_with_savings(
+        dist, speed, amask, pmask, nbr, state, rem, config.objective,
+        config.candidates, config.others, config.team_moves, symmetric)
+    return i + 1, took, state, rem
 
   # A step that takes no move leaves the state as it is, so the descent ends.
-  _, _, state = jax.lax.while_loop(
-      cond, body, (jnp.int32(0), jnp.bool_(True), state))
+  # The points' removal savings are computed once and then only where a
+  # move changes the links.
+  rem = moves.savings(dist, state, amask.shape[0], config.objective)
+  _, _, state, _ = jax.lax.while_loop(
+      cond, body, (jnp.int32(0), jnp.bool_(True), state, rem))
   return state
 
 
@@ -72,7 +77,8 @@ def kick_count(pmask: jax.Array, config) -> jax.Array:
   return jnp.maximum(jnp.int32(config.perturb), extra).astype(jnp.int32)
 
 
-def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
+def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live,
+            symmetric: bool = False):
   """One round on one instance's routes (K, R): moves, then perturbations.
 
   The moves descend from ``routes``; each of `kick_count` perturbations then
@@ -82,7 +88,9 @@ def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
   makespan is below the current one's times ``1 + accept_slack * (1 -
   i / kicks)`` (a threshold falling to 0 over the round), or where its
   (makespan, total time) is no worse; the best team of the round is
-  returned, so a round never ends worse than it began.
+  returned, so a round never ends worse than it began. ``symmetric``
+  (static) promises ``dist`` equals its transpose (`solve_arrays`'
+  ``travel_ready``, or straight-line travel).
   """
   k, r = routes.shape
   v = dist.shape[0]
@@ -100,9 +108,11 @@ def _search(dist, speed, amask, pmask, nbr, routes, seed, config, live):
     state, best = carry
     size = ruin.ruin_count(seed, i, config.ruin_min, config.ruin_size)
     trial = ruin.perturb(dist, speed, amask, pmask, state, seed, i,
-                         config.objective, config.ruin_size, i > 0, size)
+                         config.objective, config.ruin_size, i > 0, size,
+                         symmetric)
     trial = _descend(dist, speed, amask, pmask, nbr, trial, config,
-                     jnp.where(i > 0, kick_moves, count).astype(jnp.int32))
+                     jnp.where(i > 0, kick_moves, count).astype(jnp.int32),
+                     symmetric)
     m_new, t_new = _score(trial[3], speed, amask)
     m_old, t_old = _score(state[3], speed, amask)
     slack = config.accept_slack * (1.0 - i.astype(jnp.float32) / kicks)
@@ -130,24 +140,56 @@ def _keys(keys: jax.Array, restarts: int, k: int, rnd) -> jax.Array:
   return jax.vmap(per)(keys)
 
 
-def _prepare_one(points, starts, speed, pmask, amask, travel, k: int):
-  """One instance compacted (valid points and agents first) with its travel."""
-  porder, aorder = _compact(pmask), _compact(amask)
+def _prepare_one(points, starts, speed, pmask, amask, travel, k: int,
+                 compact: bool, ready: bool):
+  """One instance compacted (valid points and agents first) with its travel.
+
+  The travel's masked rows and columns are set to 0 (unless ``ready``: they
+  are already). With ``compact`` (the valid points and agents already first)
+  the orders are the identity and the travel is not gathered again.
+  """
+  if compact:
+    porder = jnp.arange(pmask.shape[0], dtype=jnp.int32)
+    aorder = jnp.arange(amask.shape[0], dtype=jnp.int32)
+  else:
+    porder, aorder = _compact(pmask), _compact(amask)
   pts = points[porder].astype(jnp.float32)
   st = starts[aorder].astype(jnp.float32)
   if travel is None:
     dist = _euclid(st, pts)
   else:
-    nodes = jnp.concatenate([aorder, k + porder])
-    dist = travel.astype(jnp.float32)[nodes[:, None], nodes[None, :]]
+    travel = travel.astype(jnp.float32)
+    if not ready:
+      valid = jnp.concatenate([amask, pmask])
+      travel = jnp.where(valid[:, None] & valid[None, :], travel, 0.0)
+    if compact:
+      dist = travel
+    else:
+      nodes = jnp.concatenate([aorder, k + porder])
+      dist = travel[nodes[:, None], nodes[None, :]]
   return (pts, st, speed[aorder].astype(jnp.float32), pmask[porder],
           amask[aorder], dist, porder, aorder)
 
 
-@functools.partial(programs.stored_jit, static_argnames=("config",))
+def _is_compact(mask) -> bool:
+  """Whether every row of a (B, L) mask has its valid entries first (host)."""
+  mask = np.asarray(mask, bool)
+  count = mask.sum(axis=-1, keepdims=True)
+  return bool(np.array_equal(mask, np.arange(mask.shape[-1]) < count))
+
+
+@functools.partial(programs.stored_jit,
+                   static_argnames=("config", "compact", "ready"))
 def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
-           travel_m, config):
+           travel_m, config, compact: bool = False, ready: bool = False):
   """Compacted instances, their neighbour lists and the restarts' starts.
+
+  Args:
+    compact: static; True where every instance has its valid points and
+      agents first already (`_is_compact`): the same result, without
+      reordering the travel matrix.
+    ready: static; the caller promises ``travel_m`` is 0 on every masked
+      row and column already (`solve_arrays`' ``travel_ready``).
 
   Returns:
     inst: (pts, st, sp, pm, am, dist, porder, aorder), batched; nbr (B, N, M);
@@ -155,7 +197,8 @@ def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
   """
   k = starts_xy.shape[1]
   travel_axis = None if travel_m is None else 0
-  inst = jax.vmap(functools.partial(_prepare_one, k=k),
+  inst = jax.vmap(functools.partial(_prepare_one, k=k, compact=compact,
+                                    ready=ready),
                   in_axes=(0, 0, 0, 0, 0, travel_axis))(
                       points_xy, starts_xy, speed_mps, point_mask, agent_mask,
                       travel_m)
@@ -184,24 +227,31 @@ def _seeds(keys: jax.Array, restarts: int, rnd) -> jax.Array:
   return jax.vmap(per)(keys)
 
 
-@functools.partial(programs.stored_jit, static_argnames=("config",))
-def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config):
-  """One round of inter-route moves and perturbations on every restart: (B, S, K, N)."""
+@functools.partial(programs.stored_jit, static_argnames=("config", "symmetric"))
+def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config,
+          symmetric: bool = False):
+  """One round of inter-route moves and perturbations on every restart: (B, S, K, N).
+
+  ``symmetric`` (static): every instance's ``dist`` equals its transpose.
+  """
   seeds = _seeds(keys, routes.shape[1], rnd)
-  search = jax.vmap(jax.vmap(_search, in_axes=(None,) * 5 + (0, 0, None, None)),
+  search = functools.partial(_search, symmetric=symmetric)
+  search = jax.vmap(jax.vmap(search, in_axes=(None,) * 5 + (0, 0, None, None)),
                     in_axes=(0,) * 7 + (None, None))
   return search(dist, speed, amask, pmask, nbr, routes, seeds, config, True)
 
 
 @functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
 def _order(dist, routes, keys, rnd, config, cap: int, full: bool):
-  """Every route of every restart re-ordered: (B, S, K, N), (B, S, K)."""
-  batch, s, k, _ = routes.shape
-  flat = lambda x: x.reshape((batch * s,) + x.shape[2:])
-  dist_s = jnp.repeat(dist, s, axis=0)
-  out, length = order.reorder(dist_s, flat(routes), flat(_keys(keys, s, k, rnd)),
-                              config, cap, full)
-  return out.reshape(routes.shape), length.reshape(batch, s, k)
+  """Every route of every restart re-ordered: (B, S, K, N), (B, S, K).
+
+  Mapped over the restarts with the (B, V, V) travel shared by all of them
+  (no per-restart copy of it).
+  """
+  _, s, k, _ = routes.shape
+  reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full)
+  return jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
+      routes, _keys(keys, s, k, rnd))
 
 
 @programs.stored_jit
@@ -228,7 +278,7 @@ def _capacity(routes, config) -> int:
   return max(1, min(buckets.pow2(longest + 1) - 1, limit, routes.shape[-1]))
 
 
-def _teams(inst, nbr, routes, keys, config):
+def _teams(inst, nbr, routes, keys, config, symmetric: bool = False):
   """All restarts of a batch of compacted instances; the best of each.
 
   Round 0 orders the start (`tsp.improve` from the k-means order, or
@@ -239,6 +289,9 @@ def _teams(inst, nbr, routes, keys, config):
   at most ``config.ga_finish`` valid points the best restart's routes are
   then ordered again by `tsp.solve` (the memetic GA; routes up to
   `order.MAX_GA_ROUTE` points), each new order kept only where shorter.
+
+  ``symmetric``: every instance's travel equals its transpose (the moves
+  and perturbations then read its columns as rows; the same routes).
 
   Returns:
     (routes (B, K, N) int32 in compact indices, lengths (B, K) float32) of
@@ -252,7 +305,8 @@ def _teams(inst, nbr, routes, keys, config):
   start, start_len = ordered, length
   moved = ordered
   for rnd in range(1, config.rounds + 1):
-    moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config)
+    moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
+                  symmetric)
     moved, moved_len = _order(dist, moved, keys, rnd, config,
                               _capacity(moved, config), False)
     best, best_len = _keep(moved, moved_len, best, best_len, speed, amask)
@@ -330,11 +384,20 @@ def _finish(best, start, porder, aorder, speed_mps, agent_mask):
 
 
 def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
-         travel_m, config):
-  """The whole search on checked arrays; a few host reads between rounds."""
+         travel_m, config, travel_ready: bool = False):
+  """The whole search on checked arrays; a few host reads between rounds.
+
+  ``travel_ready``: the caller promises ``travel_m`` is exactly symmetric
+  and 0 on masked rows and columns (`solve_arrays`).
+  """
+  compact = _is_compact(point_mask) and _is_compact(agent_mask)
+  ready = travel_ready and travel_m is not None
   inst, nbr, routes = _begin(points_xy, starts_xy, speed_mps, keys,
-                             point_mask, agent_mask, travel_m, config)
-  best, start = _teams(inst, nbr, routes, keys, config)
+                             point_mask, agent_mask, travel_m, config,
+                             compact, ready)
+  # Straight-line travel is symmetric bit for bit ((a - b)^2 = (b - a)^2).
+  best, start = _teams(inst, nbr, routes, keys, config,
+                       travel_m is None or ready)
   porder, aorder = inst[6], inst[7]
   return _finish(best, start, porder, aorder, speed_mps, agent_mask)
 
@@ -365,9 +428,8 @@ def solve_with_start(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
   starts_xy = jnp.where(agent_mask[..., None], starts_xy, 0.0)
   speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
   if travel_m is not None:
+    # Its masked rows and columns are set to 0 in `_begin`.
     travel_m = jnp.asarray(travel_m, jnp.float32)
-    nodes = jnp.concatenate([agent_mask, point_mask], axis=1)
-    travel_m = jnp.where(nodes[:, :, None] & nodes[:, None, :], travel_m, 0.0)
   keys = counter_rng.instance_keys(jnp.asarray(key) if not hasattr(key, "dtype")
                                else key, batch)
   return _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
@@ -418,7 +480,8 @@ def solve(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
 
 
 def solve_arrays(points_xy, starts_xy, speed_mps, keys, point_mask,
-                 agent_mask, travel_m, config: RoutingConfig = RoutingConfig()):
+                 agent_mask, travel_m, config: RoutingConfig = RoutingConfig(),
+                 *, travel_ready: bool = False):
   """`solve_with_start` for a caller that already holds checked jax arrays.
 
   No numpy checks (a few host reads of route sizes between rounds, so not
@@ -436,6 +499,10 @@ def solve_arrays(points_xy, starts_xy, speed_mps, keys, point_mask,
     travel_m: None or (B, K + N, K + N) float32 metres, finite.
     config: `RoutingConfig`; a route longer than ``config.tsp_capacity``
       (or `order.MAX_ROUTE`) keeps the order the moves give it.
+    travel_ready: the caller promises ``travel_m`` equals its transpose bit
+      for bit and is 0 on every masked row and column (as
+      `minmax_stage.travel` builds it): the same routes, without a masked
+      copy of the matrix, and its columns read as rows (fewer cache misses).
 
   Returns:
     (routes, start): two `Routes`, as `solve_with_start`.
@@ -444,8 +511,6 @@ def solve_arrays(points_xy, starts_xy, speed_mps, keys, point_mask,
   points_xy = jnp.where(point_mask[..., None], points_xy, 0.0)
   starts_xy = jnp.where(agent_mask[..., None], starts_xy, 0.0)
   speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
-  if travel_m is not None:
-    nodes = jnp.concatenate([agent_mask, point_mask], axis=1)
-    travel_m = jnp.where(nodes[:, :, None] & nodes[:, None, :], travel_m, 0.0)
+  # The travel's masked rows and columns are set to 0 in `_begin`.
   return _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
-              travel_m, config)
+              travel_m, config, travel_ready)
