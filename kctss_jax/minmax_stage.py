@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from kctss_jax import geodesic
+from kctss_jax import parallel
 from kctss_jax import programs
 from kctss_jax import routing
 from kctss_jax import waypoints
@@ -51,7 +52,11 @@ TRAVEL_RELAX_ROUNDS = 0
 
 # Scenarios whose travel is built side by side (vmapped): as many as keep
 # one (V, V) matrix per scenario under this many entries in all; the rest
-# of the batch follows in further such chunks (`lax.map(batch_size=...)`).
+# of the batch follows in further such chunks, one call of the same
+# program each (the last one padded with copies of its last scenario). On
+# bench_plan's 16 scenarios (V = 1842, chunks of 4) the calls took 0.47x
+# the time of one `lax.map(batch_size=4)` over the batch, with the same
+# matrices.
 TRAVEL_CHUNK_ENTRIES = 1 << 24
 
 # The planner runs the stage (travel, core, lengths) on chunks of scenarios
@@ -126,8 +131,8 @@ def travel(batch, alloc, max_los_cells: int,
   """(B, K + Wp, K + Wp) geodesic travel between starts and waypoints.
 
   Scenarios in chunks of up to `TRAVEL_CHUNK_ENTRIES` matrix entries,
-  vmapped within a chunk (`lax.map` with a batch size); "all_pairs" one
-  scenario at a time, its W^2 / 2 line-of-sight tests being the largest
+  vmapped within a chunk, one call per chunk; "all_pairs" one scenario at
+  a time (`lax.map`), its W^2 / 2 line-of-sight tests being the largest
   arrays of the stage.
 
   Args:
@@ -146,17 +151,28 @@ def travel(batch, alloc, max_los_cells: int,
   method = TRAVEL_METHOD if method is None else method
   if method not in METHODS:
     raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-  return _travel(batch, alloc, max_los_cells, method)
+  b = alloc.mask.shape[0]
+  v = batch.speed_mps.shape[1] + alloc.mask.shape[1]
+  chunk = max(1, min(b, TRAVEL_CHUNK_ENTRIES // (v * v)))
+  if method == "all_pairs" or chunk >= b:
+    return _travel(batch, alloc, max_los_cells, method)
+  pieces = []
+  for lo in range(0, b, chunk):
+    rows = min(chunk, b - lo)
+    sub = parallel.take_rows((batch, alloc), lo, lo + rows, chunk)
+    piece = _travel(*sub, max_los_cells, method)
+    pieces.append(piece if rows == chunk else piece[:rows])
+  return jnp.concatenate(pieces)
 
 
 @functools.partial(programs.stored_jit, static_argnames=("max_los_cells", "method"))
 def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
-  b = alloc.mask.shape[0]
-  v = batch.speed_mps.shape[1] + alloc.mask.shape[1]
-  chunk = 1 if method == "all_pairs" else max(
-      1, min(b, TRAVEL_CHUNK_ENTRIES // (v * v)))
-  return jax.lax.map(lambda a: _travel_one(a[0], a[1], max_los_cells, method),
-                     (batch, alloc), batch_size=chunk)
+  """(B, V, V) travel of every scenario: vmapped ("neighbours") or one at a
+  time ("all_pairs")."""
+  one = lambda a: _travel_one(a[0], a[1], max_los_cells, method)
+  if method == "all_pairs":
+    return jax.lax.map(one, (batch, alloc), batch_size=1)
+  return jax.vmap(one)((batch, alloc))
 
 
 def chunk_size(batch: int, nodes: int) -> int:
