@@ -671,7 +671,7 @@ def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
 def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
                  steps_per_node: int, objective: str,
                  neighbours: int, key=None, kicks_per_node: int = 0,
-                 kick_span: int = 8) -> jax.Array:
+                 kick_span: int = 8, kick_above: int = 0) -> jax.Array:
   """Local search from one given tour; see `improve`."""
   num_nodes = dist.shape[0]
   mask = mask.at[0].set(True)
@@ -718,7 +718,8 @@ def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
       better = _path_cost(w, child) < _path_cost(w, t) - tol
       return jnp.where(better, child, t)
 
-    t = jax.lax.fori_loop(0, kicks_per_node * n, kick, t)
+    kicks = jnp.where(n > kick_above, kicks_per_node * n, 0)
+    t = jax.lax.fori_loop(0, kicks, kick, t)
   nodes = order[jnp.minimum(t[:num_nodes], num_nodes - 1)]
   return jnp.where(idx[:num_nodes] < n, nodes, -1).astype(jnp.int32)
 
@@ -729,19 +730,19 @@ _KICK_STEPS = 50
 
 def _improve(dist, mask, tours, steps_per_node: int, objective: str,
              neighbours: int, keys=None, kicks_per_node: int = 0,
-             kick_span: int = 8):
+             kick_span: int = 8, kick_above: int = 0):
   """`improve`'s traced body."""
   mask = jnp.asarray(mask, bool)
   # keys is None (no leaves) without kicks.
   out = jax.vmap(lambda d, m, t, k: _improve_one(
       d, m, t, steps_per_node, objective, neighbours, k, kicks_per_node,
-      kick_span))(dist, mask, tours, keys)
+      kick_span, kick_above))(dist, mask, tours, keys)
   return out, tour_length(dist, out, mask.at[:, 0].set(True), objective)
 
 
 _improve_jit = jax.jit(_improve, static_argnames=(
     "steps_per_node", "objective", "neighbours", "kicks_per_node",
-    "kick_span"))
+    "kick_span", "kick_above"))
 
 
 def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
@@ -749,7 +750,8 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
             objective: Literal["path", "cycle"] = "path",
             neighbours: int = 8, keys: jax.Array | None = None,
             kicks_per_node: int = 0,
-            kick_span: int = 8) -> tuple[jax.Array, jax.Array]:
+            kick_span: int = 8,
+            kick_above: int = 0) -> tuple[jax.Array, jax.Array]:
   """Improves given tours by 2-opt and Or-opt moves to a local optimum.
 
   The local search of `solve` alone (no population, no restarts), started
@@ -776,6 +778,9 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
     kicks_per_node: static kicks per valid node; 0 (the default): the
       local search alone.
     kick_span: static longest kicked segment.
+    kick_above: static; only instances of more than this many valid nodes
+      (node 0 included) are kicked, the others get the local search alone
+      (decided by each instance's own count, so padding changes nothing).
 
   Returns:
     tours: (B, N) int32 in the same form; length: (B,) float32 objective
@@ -789,10 +794,11 @@ def improve(dist: jax.Array, mask: jax.Array, tours: jax.Array, *,
     keys = None
   if _traced(dist, mask, tours, keys):
     return _improve(dist, mask, tours, steps_per_node, objective, neighbours,
-                    keys, kicks_per_node, kick_span)
+                    keys, kicks_per_node, kick_span, kick_above)
   return _improve_jit(dist, mask, tours, steps_per_node=steps_per_node,
                       objective=objective, neighbours=neighbours, keys=keys,
-                      kicks_per_node=kicks_per_node, kick_span=kick_span)
+                      kicks_per_node=kicks_per_node, kick_span=kick_span,
+                      kick_above=kick_above)
 
 
 def default_config(n: int, objective: Literal["path", "cycle"] = "path"

@@ -169,3 +169,31 @@ def test_long_route_starts_from_the_shorter_order():
   assert float(ref_len[0]) <= float(plain_len[0]) + 1e-4
   after = _lengths(dist, np.asarray(out), 1)[0]
   np.testing.assert_allclose(float(length[0, 0]), after, rtol=1e-4)
+
+
+def test_a_short_route_is_ordered_the_same_beside_a_long_one():
+  # The greedy start and the kicks follow each route's own count: a route
+  # of 100 points gets the same order at the capacity of its own team (127)
+  # and beside a route of 600 points (capacity 639 or 1023); the long route
+  # gets the same order at both capacities that hold it.
+  rng = np.random.default_rng(9)
+  dist, routes = _team(rng, [100, 600], 2)
+  keys = jax.random.split(jax.random.key(5), 2)[None]
+  short_only = routes.copy()
+  short_only[:, 1] = -1                     # the team without its long route
+  alone, alone_len = order.reorder(dist, short_only, keys, _LIGHT, 127, False)
+  out = {}
+  for cap in (639, 1023):
+    out[cap] = order.reorder(dist, routes, keys, _LIGHT, cap, False)
+  for cap, (got, got_len) in out.items():
+    got = np.asarray(got)
+    np.testing.assert_array_equal(got[0, 0], np.asarray(alone)[0, 0])
+    np.testing.assert_allclose(float(got_len[0, 0]), float(alone_len[0, 0]),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(got_len[0]), _lengths(dist, got, 2),
+                               rtol=1e-4)
+  np.testing.assert_array_equal(np.asarray(out[639][0])[0, 1],
+                                np.asarray(out[1023][0])[0, 1])
+  # The long route was shortened from its random order.
+  assert _lengths(dist, np.asarray(out[639][0]), 2)[1] < 0.5 * _lengths(
+      dist, routes, 2)[1]

@@ -472,3 +472,29 @@ def test_improve_with_kicks_never_longer_and_same_alone_and_padded():
                                 place[np.asarray(kicked[1])])
   with pytest.raises(ValueError, match="keys"):
     tsp.improve(dist[None], masks[:1], tour, kicks_per_node=1)
+
+
+def test_improve_kicks_only_instances_over_kick_above():
+  # In one batch, an instance of at most ``kick_above`` valid nodes gets the
+  # local search alone and a larger one the kicks, each as if alone.
+  rng = np.random.default_rng(32)
+  nodes = 50
+  dists = random_instances(rng, 2, nodes)
+  masks = np.ones((2, nodes), bool)
+  masks[0, 30:] = False                     # 30 valid nodes
+  tours = _random_tours(rng, masks)
+  keys = jax.random.split(jax.random.key(6), 2)
+  plain, _ = tsp.improve(dists, masks, tours)
+  kicked, _ = tsp.improve(dists, masks, tours, keys=keys, kicks_per_node=4)
+  mixed, mixed_len = tsp.improve(dists, masks, tours, keys=keys,
+                                 kicks_per_node=4, kick_above=40)
+  np.testing.assert_array_equal(np.asarray(mixed[0]), np.asarray(plain[0]))
+  np.testing.assert_array_equal(np.asarray(mixed[1]), np.asarray(kicked[1]))
+  for b in range(2):
+    check_tour(np.asarray(mixed[b]), masks[b])
+    tour = np.asarray(mixed[b])
+    np.testing.assert_allclose(
+        mixed_len[b], reference_length(dists[b], tour[tour >= 0], "path"),
+        rtol=1e-5)
+  # The kicks change the 50-node instance here (else the check is empty).
+  assert not np.array_equal(np.asarray(kicked[1]), np.asarray(plain[1]))

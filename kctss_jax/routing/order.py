@@ -16,9 +16,9 @@ MAX_ROUTE = 4095
 # Longest route that the memetic GA (`tsp.solve`, ``config.ga_start``)
 # orders: its 512 nodes; a longer route keeps its start order there.
 MAX_GA_ROUTE = 511
-# At capacities over this many points `tsp.improve` starts from the shorter
-# of a route's order and its nearest-neighbour order, and goes on as an
-# iterated local search with `KICKS_PER_POINT` kicks per point.
+# A route of more than this many points (its own count) gets `tsp.improve`
+# from the shorter of its order and its nearest-neighbour order, going on as
+# an iterated local search with `KICKS_PER_POINT` kicks per point.
 GREEDY_FROM = MAX_GA_ROUTE
 KICKS_PER_POINT = 1
 
@@ -69,13 +69,15 @@ def _nearest(local: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 def _start_tours(local, mask, given, objective: str, greedy: bool):
-  """The tour `tsp.improve` starts from: the given one, or with ``greedy``
-  the shorter of it and the nearest-neighbour tour (per route).
+  """The tour `tsp.improve` starts from: the given one, or, with ``greedy``,
+  on routes of more than `GREEDY_FROM` points the shorter of it and the
+  nearest-neighbour tour.
 
   Args:
-    local: (I, M, M) distances; ``mask`` (I, M); ``given`` (I, M) tours.
+    local: (I, M, M) distances; ``mask`` (I, M), node 0 the start;
+      ``given`` (I, M) tours.
     objective: "path" or "cycle".
-    greedy: static.
+    greedy: static; False where no route can be long (M <= GREEDY_FROM + 1).
 
   Returns:
     (I, M) int32 tours in `tsp.improve`'s form.
@@ -85,7 +87,8 @@ def _start_tours(local, mask, given, objective: str, greedy: bool):
   nearest = jax.vmap(_nearest)(local, mask)
   old = tsp.tour_length(local, given, mask, objective)
   new = tsp.tour_length(local, nearest, mask, objective)
-  return jnp.where((new < old)[:, None], nearest, given)
+  long = jnp.sum(mask, axis=1) > GREEDY_FROM + 1
+  return jnp.where((long & (new < old))[:, None], nearest, given)
 
 
 def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
@@ -102,12 +105,14 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     cap: static route capacity of the ordering (at most `MAX_ROUTE`, or
       `MAX_GA_ROUTE` with ``full``); a longer route keeps its order.
     full: static; True orders from scratch with `tsp.solve` (the memetic
-      GA), False improves the current order with `tsp.improve`; at a
-      capacity over `GREEDY_FROM` it starts from the shorter of the current
-      order and the nearest-neighbour order (on grid regions of 500-1800
+      GA), False improves the current order with `tsp.improve`; a route of
+      more than `GREEDY_FROM` points starts from the shorter of its current
+      order and its nearest-neighbour order (on grid regions of 500-1800
       sub-cells the k-means start's index order ends 2-opt / Or-opt 1.3-6x
       more steps above one step per point than the greedy order does), then
-      kicks it `KICKS_PER_POINT` times per point (iterated local search).
+      is kicked `KICKS_PER_POINT` times per point (iterated local search).
+      Both follow the route's own count, not the capacity, so a route is
+      ordered the same way in any batch.
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
@@ -133,7 +138,8 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
                            objective=config.objective,
                            neighbours=config.tsp.neighbours,
                            keys=flat(keys) if long else None,
-                           kicks_per_node=KICKS_PER_POINT if long else 0)
+                           kicks_per_node=KICKS_PER_POINT if long else 0,
+                           kick_above=GREEDY_FROM + 1)
   tours = tours.reshape(teams, k, cap + 1)[:, :, 1:]
   ordered = jnp.take_along_axis(head, jnp.maximum(tours - 1, 0), axis=2)
   ordered = jnp.where(tours >= 1, ordered, -1)

@@ -218,14 +218,17 @@ def _keep(moved, moved_len, best, best_len, speed, amask):
 def _capacity(routes, config) -> int:
   """Route capacity of this round's ordering: the longest route, bucketed.
 
-  A power of two from the routes themselves (one host read), so a route is
-  ordered the same way in any batch; routes over `order.MAX_ROUTE` points
-  (or ``config.tsp_capacity``) keep the order the moves gave them.
+  One less than a rung of `buckets.pow2_quarters` (the start takes node 0)
+  from the routes themselves (one host read); the ordering gives a route the
+  same order at any capacity that holds it, so in any batch. Routes over
+  `order.MAX_ROUTE` points (or ``config.tsp_capacity``) keep the order the
+  moves gave them.
   """
   longest = int(jnp.max(jnp.sum(routes >= 0, axis=-1)))
   limit = order.MAX_ROUTE if config.tsp_capacity is None else min(
       config.tsp_capacity, order.MAX_ROUTE)
-  return max(1, min(buckets.pow2(longest + 1) - 1, limit, routes.shape[-1]))
+  rung = buckets.pow2_quarters(longest + 1) - 1
+  return max(1, min(rung, limit, routes.shape[-1]))
 
 
 def _teams(inst, nbr, routes, keys, config):
