@@ -151,7 +151,7 @@ def test_nearest_order_matches_numpy_with_ties():
 
 
 def test_long_route_starts_from_the_shorter_order():
-  # Over `order.GREEDY_FROM` the search starts from the greedy order where
+  # Over `order.KICK_FROM` the search starts from the greedy order where
   # that is shorter than the given one (here a random order) and kicks it:
   # the result is `tsp.improve`'s from the greedy order with the same kicks.
   rng = np.random.default_rng(8)
@@ -197,3 +197,26 @@ def test_a_short_route_is_ordered_the_same_beside_a_long_one():
   # The long route was shortened from its random order.
   assert _lengths(dist, np.asarray(out[639][0]), 2)[1] < 0.5 * _lengths(
       dist, routes, 2)[1]
+
+
+def test_mid_route_starts_from_the_shorter_order_without_kicks():
+  # Between `order.GREEDY_FROM` and `order.KICK_FROM` points: the greedy
+  # start (where shorter than the given random order), no kicks.
+  rng = np.random.default_rng(11)
+  size = 300
+  assert order.GREEDY_FROM < size <= order.KICK_FROM
+  dist, routes = _team(rng, [size], 1)
+  keys = jax.random.split(jax.random.key(6), 1)[None]
+  out, length = order.reorder(dist, routes, keys, _LIGHT, 383, False)
+  local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0, :, :383])
+  given = np.where(np.arange(384) <= size, np.arange(384), -1)[None]
+  nearest = order._nearest(local[0], mask[0])[None]
+  lengths = [float(tsp.tour_length(local, t, mask, "path")[0])
+             for t in (given, nearest)]
+  assert lengths[1] < lengths[0]            # the greedy order is the start
+  _, ref_len = tsp.improve(local, mask, nearest,
+                           steps_per_node=_LIGHT.improve_steps,
+                           neighbours=_LIGHT.tsp.neighbours)
+  np.testing.assert_allclose(float(length[0, 0]), float(ref_len[0]), rtol=1e-5)
+  np.testing.assert_allclose(float(length[0, 0]),
+                             _lengths(dist, np.asarray(out), 1)[0], rtol=1e-4)

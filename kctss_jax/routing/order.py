@@ -16,10 +16,12 @@ MAX_ROUTE = 4095
 # Longest route that the memetic GA (`tsp.solve`, ``config.ga_start``)
 # orders: its 512 nodes; a longer route keeps its start order there.
 MAX_GA_ROUTE = 511
-# A route of more than this many points (its own count) gets `tsp.improve`
-# from the shorter of its order and its nearest-neighbour order, going on as
-# an iterated local search with `KICKS_PER_POINT` kicks per point.
-GREEDY_FROM = MAX_GA_ROUTE
+# A route of more than `GREEDY_FROM` points (its own count) gets
+# `tsp.improve` from the shorter of its order and its nearest-neighbour
+# order; one of more than `KICK_FROM` points then goes on as an iterated
+# local search with `KICKS_PER_POINT` kicks per point.
+GREEDY_FROM = 127
+KICK_FROM = MAX_GA_ROUTE
 KICKS_PER_POINT = 1
 
 
@@ -77,7 +79,7 @@ def _start_tours(local, mask, given, objective: str, greedy: bool):
     local: (I, M, M) distances; ``mask`` (I, M), node 0 the start;
       ``given`` (I, M) tours.
     objective: "path" or "cycle".
-    greedy: static; False where no route can be long (M <= GREEDY_FROM + 1).
+    greedy: static; False where no route can be that long.
 
   Returns:
     (I, M) int32 tours in `tsp.improve`'s form.
@@ -87,7 +89,7 @@ def _start_tours(local, mask, given, objective: str, greedy: bool):
   nearest = jax.vmap(_nearest)(local, mask)
   old = tsp.tour_length(local, given, mask, objective)
   new = tsp.tour_length(local, nearest, mask, objective)
-  long = jnp.sum(mask, axis=1) > GREEDY_FROM + 1
+  long = jnp.sum(mask, axis=1) > GREEDY_FROM + 1     # node 0 counts
   return jnp.where((long & (new < old))[:, None], nearest, given)
 
 
@@ -109,10 +111,10 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
       more than `GREEDY_FROM` points starts from the shorter of its current
       order and its nearest-neighbour order (on grid regions of 500-1800
       sub-cells the k-means start's index order ends 2-opt / Or-opt 1.3-6x
-      more steps above one step per point than the greedy order does), then
-      is kicked `KICKS_PER_POINT` times per point (iterated local search).
-      Both follow the route's own count, not the capacity, so a route is
-      ordered the same way in any batch.
+      more steps above one step per point than the greedy order does); one
+      of more than `KICK_FROM` points is then kicked `KICKS_PER_POINT` times
+      per point (iterated local search). Both follow the route's own count,
+      not the capacity, so a route is ordered the same way in any batch.
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
@@ -130,16 +132,16 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
     given = jnp.concatenate(
         [jnp.zeros((teams * k, 1), jnp.int32),
          jnp.where(flat(head) >= 0, jnp.arange(1, cap + 1), -1)], axis=1)
-    long = cap > GREEDY_FROM
     given = _start_tours(flat(local), flat(mask), given, config.objective,
-                         long)
+                         cap > GREEDY_FROM)
+    kicked = cap > KICK_FROM
     tours, _ = tsp.improve(flat(local), flat(mask), given,
                            steps_per_node=config.improve_steps,
                            objective=config.objective,
                            neighbours=config.tsp.neighbours,
-                           keys=flat(keys) if long else None,
-                           kicks_per_node=KICKS_PER_POINT if long else 0,
-                           kick_above=GREEDY_FROM + 1)
+                           keys=flat(keys) if kicked else None,
+                           kicks_per_node=KICKS_PER_POINT if kicked else 0,
+                           kick_above=KICK_FROM + 1)
   tours = tours.reshape(teams, k, cap + 1)[:, :, 1:]
   ordered = jnp.take_along_axis(head, jnp.maximum(tours - 1, 0), axis=2)
   ordered = jnp.where(tours >= 1, ordered, -1)
