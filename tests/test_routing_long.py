@@ -199,24 +199,22 @@ def test_a_short_route_is_ordered_the_same_beside_a_long_one():
       dist, routes, 2)[1]
 
 
-def test_mid_route_starts_from_the_shorter_order_without_kicks():
-  # Between `order.GREEDY_FROM` and `order.KICK_FROM` points: the greedy
-  # start (where shorter than the given random order), no kicks.
+def test_route_of_at_most_greedy_from_points_keeps_its_start_order():
+  # Up to `order.GREEDY_FROM` points (here 300, in a capacity that could
+  # hold a long route): the local search from the given order, no greedy
+  # start, no kicks.
   rng = np.random.default_rng(11)
   size = 300
-  assert order.GREEDY_FROM < size <= order.KICK_FROM
-  dist, routes = _team(rng, [size], 1)
-  keys = jax.random.split(jax.random.key(6), 1)[None]
-  out, length = order.reorder(dist, routes, keys, _LIGHT, 383, False)
-  local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0, :, :383])
-  given = np.where(np.arange(384) <= size, np.arange(384), -1)[None]
-  nearest = order._nearest(local[0], mask[0])[None]
-  lengths = [float(tsp.tour_length(local, t, mask, "path")[0])
-             for t in (given, nearest)]
-  assert lengths[1] < lengths[0]            # the greedy order is the start
-  _, ref_len = tsp.improve(local, mask, nearest,
+  assert size <= order.GREEDY_FROM <= order.KICK_FROM
+  dist, routes = _team(rng, [size, size], 2)  # capacity 600 > KICK_FROM
+  keys = jax.random.split(jax.random.key(6), 2)[None]
+  out, length = order.reorder(dist, routes, keys, _LIGHT, 1023, False)
+  local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0])
+  width = 2 * size + 1
+  given = np.where(np.arange(width) <= size, np.arange(width), -1)[None]
+  _, ref_len = tsp.improve(local[:1], mask[:1], given,
                            steps_per_node=_LIGHT.improve_steps,
                            neighbours=_LIGHT.tsp.neighbours)
   np.testing.assert_allclose(float(length[0, 0]), float(ref_len[0]), rtol=1e-5)
   np.testing.assert_allclose(float(length[0, 0]),
-                             _lengths(dist, np.asarray(out), 1)[0], rtol=1e-4)
+                             _lengths(dist, np.asarray(out), 2)[0], rtol=1e-4)

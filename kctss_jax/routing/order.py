@@ -19,8 +19,10 @@ MAX_GA_ROUTE = 511
 # A route of more than `GREEDY_FROM` points (its own count) gets
 # `tsp.improve` from the shorter of its order and its nearest-neighbour
 # order; one of more than `KICK_FROM` points then goes on as an iterated
-# local search with `KICKS_PER_POINT` kicks per point.
-GREEDY_FROM = 127
+# local search with `KICKS_PER_POINT` kicks per point. (From 128 points the
+# greedy start made planner teams of 12 agents x ~75 waypoints finish up to
+# 16% later: the waypoints' index order is a raster scan.)
+GREEDY_FROM = MAX_GA_ROUTE
 KICK_FROM = MAX_GA_ROUTE
 KICKS_PER_POINT = 1
 
