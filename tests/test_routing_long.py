@@ -185,7 +185,7 @@ def test_a_short_route_is_ordered_the_same_beside_a_long_one():
   out = {}
   for cap in (639, 1023):
     out[cap] = order.reorder(dist, routes, keys, _LIGHT, cap, False)
-  for cap, (got, got_len) in out.items():
+  for got, got_len in out.values():
     got = np.asarray(got)
     np.testing.assert_array_equal(got[0, 0], np.asarray(alone)[0, 0])
     np.testing.assert_allclose(float(got_len[0, 0]), float(alone_len[0, 0]),
