@@ -200,13 +200,13 @@ def test_a_short_route_is_ordered_the_same_beside_a_long_one():
 
 
 def test_route_of_at_most_greedy_from_points_keeps_its_start_order():
-  # Up to `order.GREEDY_FROM` points (here 300, in a capacity that could
+  # Up to `order.GREEDY_FROM` points (here 200, in a capacity that could
   # hold a long route): the local search from the given order, no greedy
   # start, no kicks.
   rng = np.random.default_rng(11)
-  size = 300
+  size = 200
   assert size <= order.GREEDY_FROM <= order.KICK_FROM
-  dist, routes = _team(rng, [size, size], 2)  # capacity 600 > KICK_FROM
+  dist, routes = _team(rng, [size, size], 2)  # capacity 400 > KICK_FROM
   keys = jax.random.split(jax.random.key(6), 2)[None]
   out, length = order.reorder(dist, routes, keys, _LIGHT, 1023, False)
   local, mask = order._local(jax.numpy.asarray(dist[0]), routes[0])

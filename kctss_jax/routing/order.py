@@ -21,9 +21,11 @@ MAX_GA_ROUTE = 511
 # order; one of more than `KICK_FROM` points then goes on as an iterated
 # local search with `KICKS_PER_POINT` kicks per point. (From 128 points the
 # greedy start made planner teams of 12 agents x ~75 waypoints finish up to
-# 16% later: the waypoints' index order is a raster scan.)
-GREEDY_FROM = MAX_GA_ROUTE
-KICK_FROM = MAX_GA_ROUTE
+# 16% later: the waypoints' index order is a raster scan. Under vmap the
+# kicks run in lock step to the longest kicked route, so shorter routes
+# kicked beside it cost little more.)
+GREEDY_FROM = 255
+KICK_FROM = 255
 KICKS_PER_POINT = 1
 
 
