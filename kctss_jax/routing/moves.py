@@ -99,8 +99,6 @@ def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, rem,
   nodes = k + jnp.arange(n)
   b = owner[nodes]
   b_safe = jnp.maximum(b, 0)
-  u, w = pred[nodes], succ[nodes]
-  u_safe = jnp.maximum(u, 0)
   mine = (b == a) & pmask
   score, pick = jax.lax.top_k(jnp.where(mine, rem, -_INF), num)
   if others > 0:
@@ -108,7 +106,8 @@ def _removals(dist, succ, pred, owner, pmask, a, k: int, num: int, rem,
     more, extra = jax.lax.top_k(jnp.where(rest, rem / speed[b_safe], -_INF),
                                 min(others, n))
     score, pick = jnp.concatenate([score, more]), jnp.concatenate([pick, extra])
-  return (jnp.isfinite(score), k + pick, u_safe[pick], w[pick], rem[pick],
+  p = k + pick
+  return (jnp.isfinite(score), p, jnp.maximum(pred[p], 0), succ[p], rem[pick],
           pick, b_safe[pick])
 
 
