@@ -60,7 +60,7 @@ def main():
       replan_share=args.replan_share, replan_check_s=args.check_s,
       replan_batch=args.replan_batch,
       planner=PlannerConfig(tsp=TSPConfig(steps=args.tsp_steps, population=4,
-                                          children=2, chunk=16)))
+                                          children=2, chunk=16), routing="paper"))
   key = jax.random.key(args.seed)
 
   def run():

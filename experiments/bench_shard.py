@@ -63,18 +63,19 @@ def throughput(args) -> dict:
   import numpy as np  # pylint: disable=g-import-not-at-top
   import kctss_jax  # pylint: disable=g-import-not-at-top
   from kctss_jax import planner  # pylint: disable=g-import-not-at-top
+  paper = kctss_jax.PlannerConfig(routing="paper")  # the README's figures
   batch = kctss_jax.stack(list(_scenarios(0, args.batch, args)))
   key = jax.random.key(args.seed)
   compile_s, times, plans = {}, {d: [] for d in args.devices}, {}
   for d in args.devices:
     t0 = time.perf_counter()
-    plans[d] = jax.block_until_ready(planner.plan_batch(batch, key, devices=d))
+    plans[d] = jax.block_until_ready(planner.plan_batch(batch, key, paper, devices=d))
     compile_s[d] = time.perf_counter() - t0
     print(f"  {d} device(s): first call {compile_s[d]:.1f} s", flush=True)
   for r in range(args.repeats):
     for d in args.devices:
       t0 = time.perf_counter()
-      jax.block_until_ready(planner.plan_batch(batch, key, devices=d))
+      jax.block_until_ready(planner.plan_batch(batch, key, paper, devices=d))
       times[d].append(time.perf_counter() - t0)
       print(f"  repeat {r + 1}: {d} device(s) {times[d][-1]:.2f} s", flush=True)
   ref = plans[args.devices[0]]
@@ -99,6 +100,7 @@ def memory_child(args) -> dict:
   import kctss_jax  # pylint: disable=g-import-not-at-top
   from kctss_jax import parallel, planner  # pylint: disable=g-import-not-at-top
   from kctss_jax.tracing import count_traces  # pylint: disable=g-import-not-at-top
+  paper = kctss_jax.PlannerConfig(routing="paper")  # the README's figures
   rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
   n = args.num[0]
   makespan, waf, chunk_s, trail = [], [], [], []
@@ -107,7 +109,8 @@ def memory_child(args) -> dict:
   traced = count_traces()
   counts = traced.__enter__()
   for _, stop, plan in parallel.stream(
-      _scenarios(0, n, args), jax.random.key(args.seed), planner.plan_batch,
+      _scenarios(0, n, args), jax.random.key(args.seed),
+      lambda s, k: planner.plan_batch(s, k, paper),
       stack=kctss_jax.stack, num=n, chunk_size=args.chunk):
     makespan.append(np.asarray(plan.makespan_s))
     waf.append(np.asarray(plan.waf))

@@ -162,8 +162,9 @@ def main():
   batch = kctss_jax.stack([make_scenario(rng, args.size, args.agents)
                            for _ in range(args.batch)])
   key = jax.random.key(args.seed)
+  # Every variant is an option of the paper's planner.
   base_planner = PlannerConfig(tsp=TSPConfig(steps=args.tsp_steps, population=4,
-                                             children=2, chunk=16))
+                                             children=2, chunk=16), routing="paper")
   results = {}
   for name in names:
     config = MissionConfig(

@@ -8,6 +8,9 @@ its dtype and shape), and the sweep rows are kept as text.
   python experiments/check_identical.py --out /tmp/identical_after.json \
       --compare /tmp/identical_before.json
 
+Every case pins the paper's planner (`routing="paper"`, the default before
+"minmax"), whose output must stay the same bit for bit.
+
 Cases: random batches of two sizes, one batch planned in chunks, one scenario
 on a MovingAI map, a mission batch (whole and chunked, with failures, and
 its planner-call counts), a stream of chunks, and a small planning and
@@ -32,7 +35,8 @@ from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOM = os.path.join(HERE, "scenarios", "room-32-32-4.map")
-FAST = PlannerConfig(tsp=TSPConfig(steps=16, population=4, children=2))
+FAST = PlannerConfig(tsp=TSPConfig(steps=16, population=4, children=2),
+                     routing="paper")
 
 
 def digest(tree) -> dict:
@@ -91,7 +95,7 @@ def cases() -> dict:
                                                       chunk_size=2))
   b2 = random_batch(1, 2, 12, 3)
   res["plan_b2_nocomp"] = digest(kctss_jax.plan_batch(
-      b2, jax.random.key(7), PlannerConfig(use_competency=False, tsp=FAST.tsp)))
+      b2, jax.random.key(7), PlannerConfig(use_competency=False, tsp=FAST.tsp, routing="paper")))
   res["plan_map"] = digest(kctss_jax.plan(map_scenario(), jax.random.key(11),
                                           FAST))
 
@@ -118,7 +122,7 @@ def cases() -> dict:
     parts[f"{start}-{stop}"] = digest(p)
   res["stream_b3_chunk2"] = parts
 
-  effort = dict(tsp_steps=16, tsp_population=4, tsp_children=2)
+  effort = dict(tsp_steps=16, tsp_population=4, tsp_children=2, routing="paper")
   with tempfile.TemporaryDirectory() as tmp:
     for name, spec in (
         ("sweep_plan", sweep.SweepSpec(

@@ -25,7 +25,7 @@ import numpy as np
 
 import kctss_jax
 from kctss_jax import mission, planner
-from kctss_jax.types import MissionConfig, Scenario
+from kctss_jax.types import MissionConfig, PlannerConfig, Scenario
 
 
 def _rooms(path):
@@ -64,7 +64,8 @@ def main():
                   help="only the cases at this cell size")
   args = ap.parse_args()
   print("kctss_jax", kctss_jax.__file__)
-  config = MissionConfig(p_detect=1.0, p_false_alarm=0.0, max_time_s=args.max_time)
+  config = MissionConfig(p_detect=1.0, p_false_alarm=0.0, max_time_s=args.max_time,
+                         planner=PlannerConfig(routing="paper"))
   key = jax.random.PRNGKey(0)
   print(f"{'map':6s} {'cell':>5s} {'fov':>4s} {'wps':>5s} {'plan_s':>8s} "
         f"{'mission_s':>9s} {'ratio':>6s} {'replans':>7s} {'complete':>8s} {'secs':>5s}")

@@ -56,7 +56,7 @@ def main(argv=None) -> None:
 
   grid = data.load_map(args.map)
   scenario = team_scenario(grid, 1.0)
-  config = kctss_jax.PlannerConfig()
+  config = kctss_jax.PlannerConfig(routing="paper")  # the paper's planner
   t0 = time.perf_counter()
   plan = jax.block_until_ready(kctss_jax.plan(scenario, jax.random.key(args.seed), config))
   paths = animation.dense_paths(scenario, plan, config)

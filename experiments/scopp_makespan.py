@@ -45,6 +45,8 @@ def load_scenario(path: str = DATA) -> kctss_jax.Scenario:
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--keys", type=int, default=10)
+  parser.add_argument("--routing", choices=("paper", "minmax"), default="paper",
+                      help="PlannerConfig.routing (default paper, the paper's planner)")
   parser.add_argument("--data", default=DATA)
   parser.add_argument("--figure", default="results/scopp_plan.png")
   parser.add_argument("--out", default="results/scopp_makespan.json")
@@ -52,14 +54,14 @@ def main():
   s = load_scenario(args.data)
   batch = kctss_jax.stack([s] * args.keys)
   keys = jax.random.split(jax.random.key(0), args.keys)
-  config = PlannerConfig()
+  config = PlannerConfig(routing=args.routing)
   t0 = time.perf_counter()
   plan = kctss_jax.plan_batch(batch, keys, config)
   jax.block_until_ready(plan)
   elapsed = time.perf_counter() - t0
   makespan = np.asarray(plan.makespan_s)
   waf = np.asarray(plan.waf)
-  result = dict(keys=args.keys, makespan_s=makespan.tolist(),
+  result = dict(keys=args.keys, routing=args.routing, makespan_s=makespan.tolist(),
                 makespan_mean_s=float(makespan.mean()), makespan_std_s=float(makespan.std()),
                 makespan_min_s=float(makespan.min()), makespan_max_s=float(makespan.max()),
                 waf_mean=float(waf.mean()), waypoints=int(np.asarray(plan.waypoint_mask[0]).sum()),

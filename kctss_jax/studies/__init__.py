@@ -15,7 +15,9 @@ table1 and maps read the data shipped with the package (`kctss_jax.data`).
 
 table1, table2, waf and maps pin the paper's planner
 (`PlannerConfig(routing="paper")`) for the rows that reproduce the paper and
-run the same trials with `routing="minmax"` beside them (`routings=`).
+run the same trials with `routing="minmax"` (the planner's default) beside
+them (`routings=`); scaling and resilience run the paper's planner alone
+(pinned), as the paper's figures they reproduce.
 """
 from __future__ import annotations
 

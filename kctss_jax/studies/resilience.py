@@ -7,6 +7,8 @@ repeats it on random maps with 1 to K - 1 failures at random times (uniform
 over the failure-free mission's duration, random agents): every mission
 should still complete, at a time cost against the same scenario without a
 failure. Coverage mode, perfect sensor (one look makes a cell certain).
+The missions plan and re-plan with the paper's planner
+(`PlannerConfig(routing="paper")`, pinned).
 """
 from __future__ import annotations
 
@@ -46,7 +48,7 @@ def fig6_scenario():
 def mission_config(max_time_s: float) -> MissionConfig:
   return MissionConfig(mode="coverage", dt_s=0.5, p_detect=1.0, max_time_s=max_time_s,
                        failure_timeout_s=5.0, replan_share=0.5, replan_check_s=1.0,
-                       planner=PlannerConfig())
+                       planner=PlannerConfig(routing="paper"))
 
 
 def _failure_rows(rng, fig6, group, t0, who, fail_at, k):

@@ -6,7 +6,8 @@ the paper's three settings (3 agents / 40x40, 10 / 80x80, 50 / 200x200). For
 each setting, one batch of B scenarios planned in one `plan_batch` call and
 the first scenario of it planned alone (a batch of one). Every call runs once
 to compile, then `repeats` times warm; the tables give the warm medians, and
-the compile time (first call minus the warm median) apart.
+the compile time (first call minus the warm median) apart. The planner is
+the paper's (`PlannerConfig(routing="paper")`, pinned).
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def measure(num_agents: int, side: int, batch_size: int, repeats: int, seed: int
   batch = stack(group)
   one = stack(group[:1])
   keys = jax.random.split(jax.random.key(seed), batch_size)
-  config = PlannerConfig()
+  config = PlannerConfig(routing="paper")
 
   def times(b, k):
     first, plan = common.timed(plan_batch, b, k, config)
