@@ -11,6 +11,7 @@ Commands:
   kctss plan ... --scen FILE.scen --scen-index 10  # starts from MovingAI .scen
   kctss sweep --agents 3 6 --sizes 32 64 --seeds 20 --out results/sweep.csv
   kctss sweep --config sweep.toml            # the same from a TOML/YAML file
+  kctss --routing paper; kctss plan ... --routing paper  # the paper's planner
   kctss reproduce waf --out results [--quick]  # one of the paper's studies
   kctss cache info | clear                   # the compilation cache; --version
 
@@ -45,7 +46,8 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT
 
 # The random batch's flags (kctss without a command): dest -> default.
 _BATCH_DEFAULTS = dict(batch=16, agents=6, size=48, obstacles=6, seed=0,
-                       no_competency=False, routing="paper", json=None)
+                       no_competency=False, routing=PlannerConfig().routing,
+                       json=None)
 
 
 def _positive(kind):
@@ -87,8 +89,9 @@ def _add_batch_flags(parser):
   parser.add_argument("--seed", type=_seed, help="random seed (0)")
   parser.add_argument("--no-competency", action="store_const", const=True,
                       help="cluster with eta = 1 (the paper's baseline)")
-  parser.add_argument("--routing", choices=("paper", "minmax"),
-                      help="paper's clusters + TSP (default) or the min-max core")
+  parser.add_argument("--routing", choices=("minmax", "paper"),
+                      help="the min-max team routing core (minmax, the default) "
+                      "or the paper's clusters + one TSP each (paper)")
   parser.add_argument("--json", metavar="PATH",
                       help="also write the per-scenario results as JSON")
 
@@ -111,8 +114,10 @@ def _add_plan_parser(sub):
   plan.add_argument("--out", metavar="DIR", required=True, help="output folder")
   plan.add_argument("--seed", dest="plan_seed", type=_seed, default=None,
                     help="PRNG seed (default: the file's mission.seed)")
-  plan.add_argument("--routing", dest="plan_routing", choices=("paper", "minmax"),
-                    default=None, help="overrides [mission] routing of the file")
+  plan.add_argument("--routing", dest="plan_routing", choices=("minmax", "paper"),
+                    default=None, help="overrides [mission] routing of the file "
+                    "(default minmax: the min-max team routing core; paper: the "
+                    "paper's clusters + one TSP each)")
   plan.add_argument("--no-png", action="store_true", help="skip the figure")
   plan.add_argument("--ros", type=int, choices=(1, 2), default=2,
                     help="ROS version of path_<name>.yaml: 2 (default; "
@@ -234,8 +239,10 @@ _SWEEP_FLAGS = {
         type=float, metavar="Q", help="clustering weights eta ** Q (default 1, the "
         "paper's; 0.5 splits the area in proportion to the sweep rate)")),
     "routing": (("--routing",), dict(
-        choices=("paper", "minmax"), help="split and order the waypoints by the "
-        "paper's clusters + TSP (default) or by the min-max team routing core")),
+        choices=("minmax", "paper"), help="split and order the waypoints by the "
+        "min-max team routing core (minmax, the default) or by the paper's "
+        "clusters + one TSP each (paper; results files written before minmax "
+        "became the default hold paper rows)")),
 }
 
 

@@ -335,12 +335,13 @@ class PlannerConfig:
       competency; an `eta` given to `plan_batch` still takes precedence.
     tune_steps: optimiser steps of the fit.
     tune_learning_rate: peak Adam step size of the fit, on log-weights.
-    routing: "paper" (the paper's clustering, then one TSP per cluster) or
-      "minmax" (the waypoints split and ordered by the min-max routing core,
-      `kctss_jax.routing`, on the team's finishing time with per-agent
-      speeds and geodesic travel; per-agent tiling re-tiles the regions of
-      that split and orders each with the TSP; path selection applies to
-      both).
+    routing: "minmax" (the default: the waypoints split and ordered by the
+      min-max routing core, `kctss_jax.routing`, on the team's finishing
+      time with per-agent speeds and geodesic travel; per-agent tiling
+      re-tiles the regions of that split and orders each with the TSP) or
+      "paper" (the paper's planner: its clustering, then one TSP per
+      cluster; what the studies that reproduce the paper pin). Path
+      selection applies to both.
   """
   entropy_threshold: float = 0.1
   cluster_iters: int = 50
@@ -360,7 +361,7 @@ class PlannerConfig:
   tuned_competency: bool = False
   tune_steps: int = 120
   tune_learning_rate: float = 0.05
-  routing: Literal["minmax", "paper"] = "paper"
+  routing: Literal["minmax", "paper"] = "minmax"
 
 
 @dataclasses.dataclass(frozen=True)

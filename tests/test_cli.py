@@ -72,6 +72,53 @@ def test_plan_subcommand_from_scenario_and_from_map_and_team(tmp_path, capsys):
   assert "  seq: 0\n  stamp:\n    secs: 0" in (out2 / "path_fast.yaml").read_text()
 
 
+def _spy_routing(monkeypatch):
+  """Records the routing of every `plan_batch` call (`plan` makes one); the
+  real planner runs."""
+  from kctss_jax import planner
+  seen, real = [], planner.plan_batch
+
+  def spy(batch, key, config=planner.PlannerConfig(), *args, **kw):
+    seen.append(config.routing)
+    return real(batch, key, config, *args, **kw)
+  monkeypatch.setattr(planner, "plan_batch", spy)
+  return seen
+
+
+def test_commands_plan_with_minmax_unless_told_paper(tmp_path, capsys, monkeypatch):
+  from kctss_jax.types import MissionConfig, PlannerConfig
+  assert PlannerConfig().routing == "minmax" == MissionConfig().planner.routing
+  args = cli.build_parser().parse_args([])
+  cli._batch_flags_with_command(args, cli.build_parser())  # pylint: disable=protected-access
+  assert args.routing == "minmax"
+  seen = _spy_routing(monkeypatch)
+  small = ["--batch", "2", "--agents", "2", "--size", "12", "--obstacles", "1"]
+  assert cli.main(small + ["--json", str(tmp_path / "a.json")]) == 0
+  assert seen == ["minmax"]
+  assert cli.main(small + ["--routing", "paper", "--json", str(tmp_path / "b.json")]) == 0
+  assert seen == ["minmax", "paper"]
+  minmax, paper = (json.loads((tmp_path / f"{n}.json").read_text())["scenarios"]
+                   for n in "ab")
+  assert [r["waypoints"] for r in minmax] == [r["waypoints"] for r in paper]
+  # `kctss plan`: a file without `routing` plans with minmax; the flag and
+  # the file's [mission] routing override it.
+  _room(tmp_path)
+  seen.clear()
+  for n, extra in enumerate(([], ["--routing", "paper"])):
+    assert cli.main(["plan", "--scenario", str(tmp_path / "s.toml"), "--out",
+                     str(tmp_path / f"plan{n}"), "--no-png"] + extra) == 0
+  (tmp_path / "p.toml").write_text((tmp_path / "s.toml").read_text()
+                                   + "\n[mission]\nrouting = \"paper\"\n")
+  assert cli.main(["plan", "--scenario", str(tmp_path / "p.toml"), "--out",
+                   str(tmp_path / "plan2"), "--no-png"]) == 0
+  assert cli.main(["plan", "--scenario", str(tmp_path / "p.toml"), "--out",
+                   str(tmp_path / "plan3"), "--no-png", "--routing", "minmax"]) == 0
+  assert seen == ["minmax", "paper", "paper", "minmax"]
+  capsys.readouterr()
+  help_text = cli.build_parser().format_help()
+  assert "minmax, the default" in " ".join(help_text.split())
+
+
 def test_plan_subcommand_errors(tmp_path, capsys):
   import pytest
   _room(tmp_path)

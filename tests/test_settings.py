@@ -143,7 +143,7 @@ def test_bad_settings_in_files_name_the_key_and_value(tmp_path, table, line, fra
 
 
 @pytest.mark.parametrize("arg, fragment", [
-    ("routing=fast", "routing: must be one of 'paper', 'minmax', got 'fast'"),
+    ("routing=fast", "routing: must be one of 'minmax', 'paper', got 'fast'"),
     ("per_agent_tiling=maybe", "per_agent_tiling: must be true or false, got 'maybe'"),
     ("colour=1", "unknown setting 'colour'"),
     ("simulation.dt_s=x", "simulation.dt_s: must be a finite number, got 'x'"),

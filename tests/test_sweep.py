@@ -161,6 +161,71 @@ def test_results_of_other_options_or_columns_are_refused(tmp_path):
     sweep.prepare_results(str(tmp_path / "r.txt"), spec)
 
 
+# The options key of SMALL as sweeps wrote it before `routing` existed (every
+# plan then was the paper's).
+OLD_PAPER_OPTIONS = ("mode=plan;obstacles=3;speed=0.5-2.0;fov_cells=3-5;tsp=8/2/2;"
+                     "max_waypoints=64")
+
+
+def test_routing_default_and_the_resume_key_of_earlier_paper_sweeps(tmp_path, capsys):
+  assert sweep.SweepSpec().routing == "minmax" == _spec().routing
+  assert sweep.planner_config(_spec(), True).routing == "minmax"
+  # "paper" keeps the key of files written before the option: they resume.
+  paper = _spec(seeds=2, routing="paper")
+  assert paper.options() == OLD_PAPER_OPTIONS
+  assert _spec().options() == OLD_PAPER_OPTIONS + ";routing=minmax"
+  old = tmp_path / "old.csv"
+  sweep.prepare_results(str(old), paper)
+  durable.append(str(old), sweep.encode_rows(_fake_rows(paper, 2), paper.columns, "csv"))
+  assert {r["options"] for r in sweep.read_results(str(old), paper.columns)[0]} == {
+      OLD_PAPER_OPTIONS}
+  text = old.read_bytes()
+  assert sweep.prepare_results(str(old), paper) == {
+      sweep.item_key(it) for it in sweep.work_items(paper)}
+  # No routing given now means minmax: the paper file is refused, not resumed.
+  with pytest.raises(ValueError, match=r"routing: paper \(no `routing=` part\) in "
+                     "the file, minmax in this sweep"):
+    sweep.prepare_results(str(old), _spec(seeds=2))
+  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "2", "--out", str(old)]) == 1
+  err = capsys.readouterr().err
+  assert "routing: paper (no `routing=` part) in the file, minmax" in err, err
+  assert old.read_bytes() == text
+  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "2", "--routing", "paper",
+                   "--list", "--out", str(old)]) == 0
+  assert capsys.readouterr().out.splitlines()[-1].startswith("2 work items, 2 done")
+  # And a file of today's default is not taken by a paper sweep.
+  new = tmp_path / "new.jsonl"
+  spec = _spec(seeds=2)
+  sweep.prepare_results(str(new), spec)
+  durable.append(str(new), sweep.encode_rows(_fake_rows(spec, 2), spec.columns, "jsonl"))
+  with pytest.raises(ValueError, match=r"routing: minmax in the file, paper \(no "
+                     r"`routing=` part\) in this sweep"):
+    sweep.prepare_results(str(new), paper)
+
+
+def test_sweep_without_routing_plans_with_minmax(tmp_path, monkeypatch):
+  fake = {}
+  exec(FAKE_PLANNER, fake)  # pylint: disable=exec-used
+  from kctss_jax import planner
+  routings = []
+
+  def plan_batch(batch, keys, config):
+    routings.append(config.routing)
+    return fake["plan_batch"](batch, keys, config)
+
+  monkeypatch.setattr(planner, "plan_batch", plan_batch)
+  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "2", "--out",
+                   str(tmp_path / "a.csv")]) == 0
+  assert routings == ["minmax"]
+  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "2", "--routing", "paper",
+                   "--out", str(tmp_path / "b.csv")]) == 0
+  assert routings == ["minmax", "paper"]
+  rows, _ = sweep.read_results(str(tmp_path / "a.csv"), _spec().columns)
+  assert {r["options"] for r in rows} == {OLD_PAPER_OPTIONS + ";routing=minmax"}
+  rows, _ = sweep.read_results(str(tmp_path / "b.csv"), _spec().columns)
+  assert {r["options"] for r in rows} == {OLD_PAPER_OPTIONS}
+
+
 def test_config_files_and_flags(tmp_path):
   (tmp_path / "m.map").write_text("type octile\nheight 2\nwidth 2\nmap\n..\n..\n")
   (tmp_path / "s.toml").write_text(

@@ -52,7 +52,8 @@ is optional; unknown keys are errors, so a typo does not pass silently)::
   tuned_competency = false   # with tune_steps, tune_learning_rate
   entropy_threshold = 0.1    # 0 .. ln 2
   tsp_objective = "path"     # or "cycle"
-  routing = "paper"          # or "minmax": the min-max team routing core
+  routing = "minmax"         # the default: the min-max team routing core;
+                             # "paper": the paper's clusters + one TSP each
   travel_cost_per_s = 1.0
   horizon_waypoints = 8      # 1 .. 256
   min_points = 1

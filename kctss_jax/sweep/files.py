@@ -23,7 +23,8 @@ from typing import NamedTuple, NoReturn, Sequence
 import numpy as np
 
 from kctss_jax.errors import fail
-from kctss_jax.sweep.spec import KEY_COLUMNS, SweepSpec, WorkItem, text
+from kctss_jax.sweep.spec import (IMPLIED_OPTIONS, KEY_COLUMNS, SweepSpec,
+                                  WorkItem, text)
 
 # ---------------------------------------------------------------- results file
 
@@ -288,11 +289,21 @@ def _options_of(options: str) -> dict[str, str]:
   return out
 
 
+def _option_value(options: dict[str, str], name: str) -> str:
+  """An option's value for people; a part left out at its implied value
+  (`IMPLIED_OPTIONS`, e.g. routing=paper) names that value."""
+  if name in options:
+    return options[name]
+  if name in IMPLIED_OPTIONS:
+    return f"{IMPLIED_OPTIONS[name]} (no `{name}=` part)"
+  return "(unset)"
+
+
 def options_difference(theirs, ours: str) -> str:
   """The options that differ, as `name: <theirs> in the file, <ours> here`."""
   a, b = _options_of(text(theirs)), _options_of(ours)
-  diffs = [f"{name}: {a.get(name, '(unset)')} in the file, "
-           f"{b.get(name, '(unset)')} in this sweep"
+  diffs = [f"{name}: {_option_value(a, name)} in the file, "
+           f"{_option_value(b, name)} in this sweep"
            for name in list(b) + [n for n in a if n not in b]
            if a.get(name) != b.get(name)]
   return "; ".join(diffs) or f"{theirs!r} against {ours!r}"

@@ -21,7 +21,13 @@ from kctss_jax.errors import fail
 
 TEAMS = ("homogeneous", "speed", "fov", "both")
 MISSION_MODES = ("coverage", "search")
-ROUTINGS = ("paper", "minmax")  # PlannerConfig.routing
+ROUTINGS = ("minmax", "paper")  # PlannerConfig.routing, the default first
+# Options that `SweepSpec.options` leaves out at these values, so that files
+# written before the option existed keep their keys and resume: name -> the
+# value a row without the part was made with. A file's rows without
+# `routing=` were planned by the paper's planner (the default then); a spec
+# of today's default (minmax) writes `routing=minmax` and does not take them.
+IMPLIED_OPTIONS = {"competency_exponent": "1.0", "routing": "paper"}
 RANDOM_MAP = re.compile(r"^random-(\d+)x(\d+)$")
 
 SETTING_COLUMNS = ("map", "height", "width", "cell_size", "agents", "team",
@@ -82,7 +88,10 @@ class SweepSpec:
     competency_exponent: `PlannerConfig.competency_exponent` of the plans
       with competency (1: the paper's weights; 0.5: areas in proportion to
       the sweep rate).
-    routing: `PlannerConfig.routing` of every plan ("paper" or "minmax").
+    routing: `PlannerConfig.routing` of every plan: "minmax" (the default,
+      as `PlannerConfig`) or "paper". The options key holds `routing=X`
+      only where X is not "paper", as files written before the option
+      (all "paper") do.
   """
   maps: tuple[str, ...] = ("random-32x32",)
   agents: tuple[int, ...] = (3,)
@@ -103,7 +112,7 @@ class SweepSpec:
   tsp_children: int = 4
   max_waypoints: int | None = None
   competency_exponent: float = 1.0
-  routing: str = "paper"
+  routing: str = "minmax"
   # Further config fields: ((name, value), ...) sorted by name; a name is a
   # `PlannerConfig` field ("per_agent_tiling", "tsp.steps") or
   # "simulation.<MissionConfig field>" (as `kctss plan --set`).
@@ -133,10 +142,11 @@ class SweepSpec:
       parts += [f"tsp={self.tsp_steps}/{self.tsp_population}/{self.tsp_children}"]
     if self.max_waypoints is not None:
       parts += [f"max_waypoints={self.max_waypoints}"]
-    if self.competency_exponent != 1.0:
-      # Only when not the paper's, so files written before the option resume.
+    # Only when not the value implied by a missing part (IMPLIED_OPTIONS),
+    # so that files written before these options resume.
+    if text(float(self.competency_exponent)) != IMPLIED_OPTIONS["competency_exponent"]:
       parts += [f"competency_exponent={text(float(self.competency_exponent))}"]
-    if self.routing != "paper":
+    if self.routing != IMPLIED_OPTIONS["routing"]:
       parts += [f"routing={self.routing}"]
     for name, value in self.settings:
       parts += [f"set:{name}={text(value)}"]
