@@ -20,8 +20,11 @@ from kctss_jax import sensing as sensing_lib
 from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
 
 SHAPE = (12, 12, 3)
+# The mission machinery's tests plan with the paper's planner, whose small
+# compiles keep them quick (every re-plan shape compiles); the minmax routing's
+# missions are checked in test_default_minmax_mission_replans_and_completes.
 FAST = PlannerConfig(tsp=TSPConfig(steps=8, population=2, children=2),
-                     max_waypoints=64)
+                     max_waypoints=64, routing="paper")
 CONFIG = MissionConfig(planner=FAST, max_time_s=400.0, replan_batch="full")
 
 
@@ -279,6 +282,26 @@ def test_guarantees_on_random_maps_with_random_failures(seed, fails):
     noticed = fails[np.isfinite(fails)][0] + CONFIG.failure_timeout_s + CONFIG.replan_check_s
     if noticed < result["completion_time_s"]:
       assert result["replans"] >= 1
+
+
+def test_default_minmax_mission_replans_and_completes():
+  """A mission with the planner's default routing (minmax, plans and re-plans)
+  keeps the guarantees through a failure and its re-plan."""
+  assert MissionConfig().planner.routing == "minmax"
+  minmax = MissionConfig(planner=dataclasses.replace(FAST, routing=PlannerConfig().routing),
+                         max_time_s=400.0, replan_batch="full")
+  fails = np.array([6.0, np.inf, np.inf])
+  out, stats = kctss_jax.simulate_batch(_batch([_random_scenario(3)]), jax.random.key(3),
+                                        minmax, failures=fails[None], return_stats=True)
+  result = _row(out, 0)
+  _check_guarantees(result, fails, minmax)
+  assert result["complete"] and result["replans"] >= 1
+  assert stats.planner_calls == 1 + result["replans"]
+  # Not the paper planner's mission: the same scenario, keys and failure.
+  paper = _row(kctss_jax.simulate_batch(_batch([_random_scenario(3)]), jax.random.key(3),
+                                        CONFIG, failures=fails[None]), 0)
+  assert CONFIG.planner.routing == "paper"
+  assert not np.array_equal(paper["distance_m"], result["distance_m"])
 
 
 def test_every_agent_failing_stops_incomplete_at_the_last_failure():

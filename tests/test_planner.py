@@ -14,9 +14,12 @@ from kctss_jax.types import PlannerConfig
 from conftest import count_traces, reachable_from
 
 # Small solver effort keeps the suite fast; the invariants do not depend on it.
-# A fixed waypoint capacity keeps the examples in one compiled shape.
+# A fixed waypoint capacity keeps the examples in one compiled shape. The
+# paper's planner: its route lengths are the travel over each route's own
+# points (`_check_plan`); the minmax routing's plans are checked against its
+# own travel in test_planner_minmax.
 FAST = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=8, population=2, children=2),
-                     max_waypoints=64)
+                     max_waypoints=64, routing="paper")
 
 
 def _small_scenario(seed, height=14, width=12, num_agents=3):
@@ -132,7 +135,7 @@ def test_no_recompilation_for_a_second_batch_of_the_same_bucket():
                                     num_obstacles=0, fov_cells_range=(3, 3))
        for _ in range(3)], pad_to=(12, 12, 4))
   config = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=4, population=2, children=2),
-                         max_waypoints=32)
+                         max_waypoints=32, routing="paper")  # the paper's TSP buckets
   kctss_jax.plan_batch(make(), jax.random.key(0), config)
   with count_traces() as again:
     kctss_jax.plan_batch(make(), jax.random.key(1), config)
@@ -198,7 +201,7 @@ def test_tsp_programs_are_shared_across_batch_sizes():
                                     num_obstacles=0, fov_cells_range=(3, 3))
        for _ in range(n)], pad_to=(12, 12, 4))
   config = PlannerConfig(tsp=kctss_jax.TSPConfig(steps=4, population=2, children=2),
-                         max_waypoints=32)
+                         max_waypoints=32, routing="paper")  # the paper's TSP buckets
   kctss_jax.plan_batch(make(2), jax.random.key(0), config)
   with count_traces() as traces:
     kctss_jax.plan_batch(make(1), jax.random.key(1), config)

@@ -257,8 +257,12 @@ def test_config_files_and_flags(tmp_path):
   assert "competency_exponent=0.5" in spec.options()
   assert "competency_exponent" not in specs[0].options()
   assert sweep.planner_config(spec, True).competency_exponent == 0.5
-  assert "routing=minmax" in spec.options() and "routing" not in specs[0].options()
+  assert "routing=minmax" in spec.options() and "routing=minmax" in specs[0].options()
   assert sweep.planner_config(spec, True).routing == "minmax"
+  args = cli.build_parser().parse_args(
+      ["sweep", "--config", str(tmp_path / "s.toml"), "--routing", "paper"])
+  paper = sweep.spec_from_options(cli.sweep_options(args)[0])
+  assert "routing" not in paper.options() and paper.routing == "paper"
   assert out == "x.jsonl" and spec.maps == ("random-20x20",)
   assert spec.agents == (5,) and spec.competency == (False,)
   assert spec.teams == ("speed", "fov") and spec.seeds == 3
