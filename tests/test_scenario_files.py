@@ -63,9 +63,6 @@ def planned(tmp_path_factory):
   folder = str(tmp_path_factory.mktemp("scenario"))
   _ros_room(folder)
   spec = scenario_file.load_scenario(_scenario_file(folder))
-  # The export's files are checked on the paper planner's plan; a minmax
-  # plan's arrival times disagree with its route length (below, xfail).
-  spec.mission["routing"] = "paper"
   scenario, plan_, config = scenario_file.plan_scenario(spec)
   out = os.path.join(folder, "out")
   written = plan_export.write_plan(out, spec, scenario, plan_, config=config)
@@ -280,21 +277,52 @@ def test_json_round_trip_gives_the_same_routes(planned):
     assert np.all(np.diff(np.concatenate([[0.0], t])) * speed >= straight - 1e-4)
 
 
-@pytest.mark.xfail(strict=True, reason="minmax plans: plan.json's arrival times are "
-                   "recomputed over the route's own points (geodesic.travel_matrix) while "
-                   "route_length_m is the minmax stage's neighbour travel, which can be "
-                   "shorter (9.94 m planned against 10.56 m exported on this map)")
-def test_minmax_arrival_times_match_the_route_length(tmp_path):
+def _arrivals_match_lengths(record):
+  for a in record["agents"]:
+    if len(a["arrival_s"]):
+      assert a["arrival_s"][-1] * a["speed_mps"] == pytest.approx(
+          a["route_length_m"], rel=1e-5), a["name"]
+      assert np.all(np.diff(a["arrival_s"]) >= 0), a["name"]
+
+
+@pytest.mark.parametrize("objective", ["path", "cycle"])
+def test_minmax_arrival_times_match_the_route_length(tmp_path, objective):
+  # The minmax stage's travel runs through every waypoint and start; the
+  # export reads its hops off the same matrix, not a path over the route's
+  # own points (which was longer: 10.56 m against 9.94 m planned here).
   _ros_room(str(tmp_path))
   spec = scenario_file.load_scenario(_scenario_file(str(tmp_path)))
+  spec.mission["tsp_objective"] = objective
   assert spec.planner_config().routing == "minmax"
   scenario, plan_, config = scenario_file.plan_scenario(spec)
   written = plan_export.write_plan(str(tmp_path / "out"), spec, scenario, plan_,
                                    config=config, png=False)
-  for a in plan_read.load_plan(written["plan.json"])["agents"]:
-    if a["arrival_s"]:
-      assert a["arrival_s"][-1] * a["speed_mps"] == pytest.approx(
-          a["route_length_m"], rel=1e-5), a["name"]
+  with open(written["plan.json"]) as f:
+    record = json.load(f)
+  _arrivals_match_lengths(record)
+  if objective == "cycle":
+    assert all(a["return_s"] >= a["arrival_s"][-1] for a in record["agents"]
+               if len(a["arrival_s"]))
+
+
+def test_minmax_arrival_times_of_a_plan_made_in_a_larger_batch(tmp_path):
+  # Planned beside a larger scenario (more waypoints, a larger map): the
+  # stage's matrix had more padding than the export's; the hops are the same.
+  import kctss_jax
+  _ros_room(str(tmp_path))
+  spec = scenario_file.load_scenario(_scenario_file(str(tmp_path)))
+  scenario, config = spec.to_scenario(), spec.planner_config()
+  rng = np.random.default_rng(4)
+  other = kctss_jax.random_scenario(rng, height=40, width=40,
+                                    num_agents=scenario.speed_mps.shape[0],
+                                    num_obstacles=4)
+  batch = kctss_jax.stack([scenario, other])
+  plans = kctss_jax.plan_batch(batch, jax.random.key(spec.seed), config)
+  plan0 = jax.tree_util.tree_map(lambda x: x[0], plans)
+  assert int(np.asarray(plans.waypoint_mask[1]).sum()) > int(
+      np.asarray(plan0.waypoint_mask).sum())
+  record = plan_export.plan_record(spec, scenario, plan0, config)
+  _arrivals_match_lengths(record)
 
 
 def test_csv_round_trip(planned):

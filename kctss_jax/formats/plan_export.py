@@ -47,10 +47,11 @@ import os
 import re
 import tempfile
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kctss_jax import buckets, durable, geodesic, viz
+from kctss_jax import buckets, durable, geodesic, minmax_stage, stages, viz
 from kctss_jax.errors import fail
 from kctss_jax.formats import dense_path, geo
 from kctss_jax.formats.plan_read import (CSV_COLUMNS, PLAN_FORMAT, PLAN_VERSION,
@@ -66,9 +67,10 @@ _NAME_MAX = 255  # bytes of a file name on common filesystems
 def _hop_lengths(scenario: Scenario, plan_: Plan, agent: int,
                  route: np.ndarray, max_los_cells: int,
                  closed: bool = False) -> np.ndarray:
-  """Travel length of each hop of an agent's route, as the planner counts it.
+  """Travel length of each hop of an agent's route, as the paper planner
+  counts it (``routing="paper"``; minmax plans: `_minmax_hop_lengths`).
 
-  The planner's route length is a path over the travel matrix of the
+  The paper planner's route length is a path over the travel matrix of the
   agent's start and its waypoints (`geodesic.travel_matrix`); the hops are
   read off the same matrix, so they sum to `route_length_m` for an open
   path. With `closed`, one more hop: from the last waypoint back to the start.
@@ -105,11 +107,69 @@ def _hop_lengths(scenario: Scenario, plan_: Plan, agent: int,
   return dist[order[:-1], order[1:]].astype(np.float64)
 
 
-def _agent_record(gm, scenario, plan_, agent, k, config, dense) -> dict:
+def _minmax_hop_lengths(scenario: Scenario, plan_: Plan,
+                        config: PlannerConfig) -> list[np.ndarray]:
+  """Every agent's hop lengths as the min-max stage counts them.
+
+  The stage prices travel over one matrix per scenario among every start and
+  waypoint (`minmax_stage.travel`: straight segments between near waypoints,
+  paths through the geodesics of pivots and starts), which can be shorter
+  than a path through the route's own points only. The same matrix is built
+  here from the plan's waypoints (padding-invariant: the valid waypoints
+  first), so the hops sum to the plan's `route_length_m`.
+
+  Returns:
+    Per agent, (n,) float64 metres of its n hops in visiting order (start to
+    first waypoint first; a closed tour's return leg last).
+  """
+  routes = np.asarray(plan_.routes)
+  mask = np.asarray(plan_.waypoint_mask)
+  count = int(mask.sum())
+  width = min(len(mask), buckets.pow2_quarters(max(count, 1)))
+  xy = jnp.asarray(np.asarray(plan_.waypoints, np.float32)[:width])
+  wmask = jnp.asarray(mask[:width])
+  cs = jnp.asarray(scenario.cell_size, jnp.float32)
+  rc = jnp.floor(xy / cs).astype(jnp.int32)[:, ::-1]
+  start_rc = geodesic.cell_of(scenario.agents_xy, cs)
+  fields = geodesic.distance_fields(scenario.free, start_rc, scenario.agent_mask, cs)
+  centre = (start_rc[:, ::-1].astype(jnp.float32) + 0.5) * cs
+  to_centre = jnp.linalg.norm(scenario.agents_xy - centre, axis=-1)
+  start_dist = fields[:, rc[:, 0], rc[:, 1]] + to_centre[:, None]
+  k = int(np.shape(scenario.speed_mps)[0])
+  zeros_k = jnp.zeros((k,), jnp.float32)
+  alloc = stages.Allocation(
+      rc=rc, xy=xy, mask=wmask, start_dist=start_dist,
+      assignment=jnp.full((width,), -1, jnp.int32),
+      sizes=jnp.zeros((k,), jnp.int32), order=jnp.arange(width, dtype=jnp.int32),
+      offset=jnp.zeros((k,), jnp.int32),
+      los_tables=geodesic.line_of_sight_tables(scenario.free),
+      area_m2=zeros_k, eta_used=zeros_k, eta_paper=zeros_k,
+      iterations=jnp.zeros((), jnp.int32))
+  batch1 = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], scenario)
+  alloc1 = jax.tree_util.tree_map(lambda x: x[None], alloc)
+  dist = np.asarray(minmax_stage.travel(batch1, alloc1, config.max_los_cells)[0],
+                    np.float64)
+  closed = config.tsp_objective == "cycle"
+  out = []
+  for a in range(k):
+    route = routes[a][routes[a] >= 0]
+    if len(route) == 0:
+      out.append(np.zeros((0,)))
+      continue
+    nodes = np.concatenate([[a], k + route] + ([[a]] if closed else []))
+    out.append(dist[nodes[:-1], nodes[1:]])
+  return out
+
+
+def _agent_record(gm, scenario, plan_, agent, k, config, dense,
+                  minmax_hops=None) -> dict:
   routes = np.asarray(plan_.routes)
   route = routes[k][routes[k] >= 0]
   closed = bool(dense.closed)
-  hops = _hop_lengths(scenario, plan_, k, route, config.max_los_cells, closed)
+  if minmax_hops is not None:
+    hops = minmax_hops[k]
+  else:
+    hops = _hop_lengths(scenario, plan_, k, route, config.max_los_cells, closed)
   speed = float(scenario.speed_mps[k])
   times = np.cumsum(hops) / speed
   wps = gm.to_world(np.asarray(plan_.waypoints, np.float64)[route]).reshape(-1, 2)
@@ -193,7 +253,10 @@ def plan_record(spec: ScenarioSpec, scenario: Scenario, plan_: Plan,
   config = config or spec.planner_config()
   routes = routes if routes is not None else plan_routes(scenario, plan_, config)
   gm = spec.grid_map
-  agents = [_agent_record(gm, scenario, plan_, agent, k, config, routes[k])
+  minmax_hops = (_minmax_hop_lengths(scenario, plan_, config)
+                 if config.routing == "minmax" else None)
+  agents = [_agent_record(gm, scenario, plan_, agent, k, config, routes[k],
+                          minmax_hops)
             for k, agent in enumerate(spec.team)]
   record = dict(format=PLAN_FORMAT, version=PLAN_VERSION, source=spec.source,
                 frame_id=gm.frame_id, cell_size=gm.cell_size,
