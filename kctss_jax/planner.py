@@ -16,13 +16,13 @@ Each stage is one jitted, vmapped call over the batch. Between stages the host
 reads two small integers -- the largest waypoint count and the cluster sizes --
 to pick the static capacities; each distinct capacity compiles once.
 
-With ``PlannerConfig(routing="minmax")`` stage 3 is `kctss_jax.minmax_stage`
-instead: one geodesic travel matrix per scenario over every start and
+With ``PlannerConfig(routing="minmax")`` (the default) stage 3 is
+`kctss_jax.minmax_stage` instead: one geodesic travel matrix per scenario over every start and
 waypoint, and the min-max routing core (`kctss_jax.routing`) splits and
 orders the waypoints on the team's finishing time; the areas (and so the
 WAF) follow that split, and with per-agent tiling each agent's part of it is
-re-tiled and ordered by the TSP stage. ``routing="paper"`` (the default) is
-the composition above, unchanged.
+re-tiled and ordered by the TSP stage. ``routing="paper"`` is the
+composition above, unchanged (the paper-reproducing studies pin it).
 
 `plan_core` is that composition on one device; `plan_batch` checks the input
 and spreads `plan_core` over devices and chunks (`kctss_jax.parallel`).
