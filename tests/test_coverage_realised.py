@@ -15,9 +15,10 @@ from kctss_jax.scenario import stack
 from kctss_jax.types import MissionConfig, PlannerConfig, Scenario, TSPConfig
 
 # A small TSP effort keeps the compiles short; the plan is what it is, the
-# test is that the mission realises it.
+# test is that the mission realises it. The paper routing honours that effort
+# (the minmax core does not take it; its missions: tests/test_mission.py).
 FAST = PlannerConfig(tsp=TSPConfig(steps=8, population=2, children=2),
-                     max_waypoints=64)
+                     max_waypoints=64, routing="paper")
 
 # (cell size m, FoV m, speed m/s): FoV sides of 2, 3, 2 and 4 cells.
 LONE = [(1.0, 2.0, 0.55), (1.0, 3.0, 1.0), (0.5, 1.0, 1.7), (0.5, 2.0, 0.8)]

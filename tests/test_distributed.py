@@ -229,11 +229,14 @@ def _free_port() -> int:
 
 
 def test_two_processes_write_exactly_the_rows_of_one(tmp_path):
-  spec = _spec(seeds=4)
+  # The paper routing, whose tiny TSP effort (SMALL) keeps the three
+  # processes' compiles short; the split of the work is routing-blind.
+  spec = _spec(seeds=4, routing="paper")
   joint = tmp_path / "joint.csv"
   port = _free_port()
   flags = [sys.executable, "-m", "kctss_jax", "sweep", *SMALL_FLAGS, "--seeds",
-           "4", "--out", str(joint), "--coordinator", f"127.0.0.1:{port}",
+           "4", "--routing", "paper", "--out", str(joint),
+           "--coordinator", f"127.0.0.1:{port}",
            "--num-processes", "2"]
   procs = [subprocess.Popen(flags + ["--process-id", str(i)], env=_env(),
                             cwd=ROOT, stdout=subprocess.PIPE,

@@ -15,8 +15,10 @@ from hypothesis import strategies as st
 import kctss_jax
 from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
 
+# The mission's failure machinery on the paper routing, whose small TSP
+# effort keeps the compiles short (minmax missions: tests/test_mission.py).
 FAST = PlannerConfig(tsp=TSPConfig(steps=8, population=2, children=2),
-                     max_waypoints=64)
+                     max_waypoints=64, routing="paper")
 CONFIG = MissionConfig(planner=FAST, max_time_s=600.0, p_detect=1.0,
                        p_false_alarm=0.0, replan_batch="full")
 

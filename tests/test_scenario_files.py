@@ -305,15 +305,17 @@ def test_minmax_arrival_times_match_the_route_length(tmp_path, objective):
                if len(a["arrival_s"]))
 
 
+@pytest.mark.slow
 def test_minmax_arrival_times_of_a_plan_made_in_a_larger_batch(tmp_path):
   # Planned beside a larger scenario (more waypoints, a larger map): the
   # stage's matrix had more padding than the export's; the hops are the same.
+  # Slow: a batch of its own shapes, compiled for this test alone.
   import kctss_jax
   _ros_room(str(tmp_path))
   spec = scenario_file.load_scenario(_scenario_file(str(tmp_path)))
   scenario, config = spec.to_scenario(), spec.planner_config()
   rng = np.random.default_rng(4)
-  other = kctss_jax.random_scenario(rng, height=40, width=40,
+  other = kctss_jax.random_scenario(rng, height=24, width=24,
                                     num_agents=scenario.speed_mps.shape[0],
                                     num_obstacles=4)
   batch = kctss_jax.stack([scenario, other])

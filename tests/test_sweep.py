@@ -429,7 +429,9 @@ def test_resume_after_sigkill_keeps_every_row_once(tmp_path, monkeypatch):
 
 def test_resume_with_the_planner_equals_an_uninterrupted_run(tmp_path):
   """Real plans: a run cut in the middle of a batch's write, then resumed."""
-  spec = _spec(seeds=5)
+  # The paper routing honours SMALL's tiny TSP effort (resume is routing-blind;
+  # minmax sweeps: test_sweep_without_routing_plans_with_minmax).
+  spec = _spec(seeds=5, routing="paper")
   full = tmp_path / "full.csv"
   stats = sweep.run_to_file(spec, str(full), progress=None)
   assert stats["ran"] == 5 and stats["batches"] == 3     # 2 + 2 + 1 (padded)
@@ -450,19 +452,21 @@ def test_resume_with_the_planner_equals_an_uninterrupted_run(tmp_path):
            sweep.run_items(part, spec) for r in rows_]
   assert sweep.encode_rows(split, spec.columns, "csv") == b"".join(lines[1:])
   # The command on the finished file runs nothing and keeps it as it is.
-  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "5", "--out", str(full)]) == 0
+  assert cli.main(["sweep", *SMALL_FLAGS, "--seeds", "5", "--routing", "paper",
+                   "--out", str(full)]) == 0
   assert full.read_bytes() == text
 
 
 def test_mission_sweep_end_to_end(tmp_path, capsys):
   out = tmp_path / "m.csv"
   argv = ["sweep", *SMALL_FLAGS, "--seeds", "2", "--mission", "coverage",
-          "--max-time-s", "400", "--failure-rates", "0.5", "--out", str(out)]
+          "--max-time-s", "400", "--failure-rates", "0.5", "--routing", "paper",
+          "--out", str(out)]
   assert cli.main(argv) == 0
   text = capsys.readouterr().out
   assert "completion_time_s" in text and "2 scenarios run in 1 batches" in text
-  rows, _ = sweep.read_results(str(out), _spec(mission="coverage",
-                                               max_time_s=400.0).columns)
+  rows, _ = sweep.read_results(str(out), _spec(mission="coverage", max_time_s=400.0,
+                                               routing="paper").columns)
   assert len(rows) == 2
   for row in rows:
     assert row["complete"] == "true" and 0 < float(row["completion_time_s"]) < 400
