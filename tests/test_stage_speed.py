@@ -9,6 +9,8 @@
   travel, symmetric reads) and with already compact masks (no gather) gives
   the routes of the general path.
 * `minmax_stage.travel` keeps the promise ``travel_ready`` relies on.
+* Large instances run their moves one instance at a time
+  (`team.SEQUENTIAL_NODES`): the routes of the batch vmapped whole.
 """
 import functools
 
@@ -20,7 +22,7 @@ from hypothesis import strategies as st
 
 import kctss_jax
 from kctss_jax import minmax_stage, routing, scenario as scenario_lib, stages
-from kctss_jax.routing import links, moves, ruin
+from kctss_jax.routing import links, moves, ruin, team
 from kctss_jax.types import PlannerConfig
 
 _K, _N = 3, 14
@@ -220,3 +222,34 @@ def test_stage_travel_is_symmetric_and_zero_where_masked():
     assert not nodes.all()
     pair = nodes[:, :, None] & nodes[:, None, :]
     assert (t[~pair] == 0).all(), method
+
+
+def test_instances_one_at_a_time_give_the_vmapped_routes(monkeypatch):
+  inst = _instances(6, b=3, k=4, n=40)
+  monkeypatch.setattr(team, "SEQUENTIAL_NODES", 10**9)
+  vmapped = _solve(*inst, True, _CONFIG)
+  monkeypatch.setattr(team, "SEQUENTIAL_NODES", 0)
+  one_by_one = _solve(*inst, True, _CONFIG)
+  assert _same(one_by_one, vmapped)
+  # Not a trivial pass: the search moved points off the start.
+  out, start = one_by_one
+  assert not np.array_equal(np.asarray(out.routes), np.asarray(start.routes))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), m=st.integers(1, 6))
+def test_one_scatter_equals_the_writes_in_order(seed, m):
+  """`moves._write` (the step's links in one scatter) against numpy writes
+  made one after another, with repeated and skipped indices."""
+  rng = np.random.default_rng(seed)
+  size = 7
+  arr = rng.integers(-1, size, size).astype(np.int32)
+  index = rng.integers(0, size + 1, m).astype(np.int32)   # size: skipped
+  value = rng.integers(-1, size, m).astype(np.int32)
+  want = arr.copy()
+  for i, v in zip(index, value):
+    if i < size:
+      want[i] = v
+  got = moves._write(jnp.asarray(arr), jnp.asarray(index), jnp.asarray(value),
+                     jnp.int32(size))
+  np.testing.assert_array_equal(np.asarray(got), want)

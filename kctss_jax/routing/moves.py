@@ -177,42 +177,67 @@ def _swaps(dist, speed, succ, pred, owner, length, near, cand, k: int, hop):
   return swap, q_safe, bq_safe, uq, wq, delta_a, delta_b, delta
 
 
-def _set_at(arr, i, val, when, drop):
-  return arr.at[jnp.where(when, i, drop)].set(val, mode="drop")
+def _index(i, when, drop):
+  return jnp.where(when, i, drop).astype(jnp.int32)
 
 
 def _relocate(state, cand, reloc_parts, row, col, drop):
-  """The state with candidate ``row`` moved after anchor ``(row, col)``."""
-  succ, pred, owner, length = state
+  """Candidate ``row`` moved after anchor ``(row, col)``, as writes.
+
+  Returns:
+    writes: ((index, value) (4,) of succ, of pred, (2,) of owner), in
+      order (a later write to the same index wins; ``drop``: none);
+    length (K,) float32 after the move.
+  """
+  _, _, _, length = state
   _, p, up, wp, rp, own = cand
   _, c, b_safe, x, ins, _ = reloc_parts
   pr, ur, wr, a = p[row], up[row], wp[row], own[row]
   cr, br, xr = c[row, col], b_safe[row, col], x[row, col]
-  s1 = _set_at(succ, ur, wr, True, drop)
-  p1 = _set_at(pred, wr, ur, wr >= 0, drop)
-  s1 = _set_at(_set_at(s1, cr, pr, True, drop), pr, xr, True, drop)
-  p1 = _set_at(_set_at(p1, pr, cr, True, drop), xr, pr, xr >= 0, drop)
-  o1 = owner.at[pr].set(br)
+  succ_w = (jnp.stack([_index(ur, True, drop), _index(cr, True, drop),
+                       _index(pr, True, drop), drop]),
+            jnp.stack([wr, pr, xr, jnp.int32(-1)]).astype(jnp.int32))
+  pred_w = (jnp.stack([_index(wr, wr >= 0, drop), _index(pr, True, drop),
+                       _index(xr, xr >= 0, drop), drop]),
+            jnp.stack([ur, cr, pr, jnp.int32(-1)]).astype(jnp.int32))
+  owner_w = (jnp.stack([_index(pr, True, drop), drop]),
+             jnp.stack([br, jnp.int32(-1)]).astype(jnp.int32))
   l1 = length.at[a].add(-rp[row]).at[br].add(ins[row, col])
-  return s1, p1, o1, l1
+  return (succ_w, pred_w, owner_w), l1
 
 
 def _swap(state, cand, swap_parts, row, col, drop):
-  """The state with candidate ``row`` and point ``(row, col)`` swapped."""
-  succ, pred, owner, length = state
+  """Candidate ``row`` and point ``(row, col)`` swapped, as writes
+  (`_relocate`'s form)."""
+  _, _, _, length = state
   _, p, up, wp, _, own = cand
   _, q_safe, bq_safe, uq, wq, delta_a, delta_b, _ = swap_parts
   ps, us, ws, a = p[row], up[row], wp[row], own[row]
   qs, bs = q_safe[row, col], bq_safe[row, col]
   uqs, wqs = uq[row, col], wq[row, col]
-  s2 = _set_at(_set_at(succ, us, qs, True, drop), qs, ws, True, drop)
-  s2 = _set_at(_set_at(s2, uqs, ps, True, drop), ps, wqs, True, drop)
-  p2 = _set_at(_set_at(pred, qs, us, True, drop), ws, qs, ws >= 0, drop)
-  p2 = _set_at(_set_at(p2, ps, uqs, True, drop), wqs, ps, wqs >= 0, drop)
-  o2 = owner.at[ps].set(bs).at[qs].set(a)
+  succ_w = (jnp.stack([_index(us, True, drop), _index(qs, True, drop),
+                       _index(uqs, True, drop), _index(ps, True, drop)]),
+            jnp.stack([qs, ws, ps, wqs]).astype(jnp.int32))
+  pred_w = (jnp.stack([_index(qs, True, drop), _index(ws, ws >= 0, drop),
+                       _index(ps, True, drop), _index(wqs, wqs >= 0, drop)]),
+            jnp.stack([us, qs, uqs, ps]).astype(jnp.int32))
+  owner_w = (jnp.stack([_index(ps, True, drop), _index(qs, True, drop)]),
+             jnp.stack([bs, a]).astype(jnp.int32))
   l2 = (length.at[a].add(delta_a[row, col])
         .at[bs].add(delta_b[row, col]))
-  return s2, p2, o2, l2
+  return (succ_w, pred_w, owner_w), l2
+
+
+def _write(arr, index, value, drop):
+  """``arr`` after the writes ``arr[index[j]] = value[j]`` in order of j.
+
+  One scatter: a write that a later one to the same index overrides is
+  dropped first, so no two writes of the scatter meet.
+  """
+  m = index.shape[0]
+  later = jnp.stack([jnp.any(index[j + 1:] == index[j]) if j + 1 < m
+                     else jnp.bool_(False) for j in range(m)])
+  return arr.at[jnp.where(later, drop, index)].set(value, mode="drop")
 
 
 def _rest(time, x, y):
@@ -319,16 +344,21 @@ def step_with_savings(dist, speed, amask, pmask, nbr, state, rem,
   i_r = jnp.minimum(where, reloc.size - 1)
   i_s = jnp.clip(where - reloc.size, 0, swap.size - 1)
   drop = jnp.int32(k + n)                          # scatter index that is skipped
-  moved = _relocate(state, cand, reloc_parts, i_r // reloc.shape[1],
-                    i_r % reloc.shape[1], drop)
-  swapped = _swap(state, cand, swap_parts, i_s // swap.shape[1],
-                  i_s % swap.shape[1], drop)
-  pick_ = lambda old, r1, r2: jnp.where(take, jnp.where(is_swap, r2, r1), old)
-  new = tuple(pick_(o, r1, r2) for o, r1, r2 in zip(state, moved, swapped))
-  # The nodes whose links the move changes (a relocation five, a swap six);
-  # the savings of every other point stay as they were.
   row_r, col_r = i_r // reloc.shape[1], i_r % reloc.shape[1]
   row_s, col_s = i_s // swap.shape[1], i_s % swap.shape[1]
+
+  # The move as a few writes per array, chosen before they are made (one
+  # scatter per array, not one copy per write of both moves). The nodes
+  # whose links it changes (a relocation five, a swap six); the savings of
+  # every other point stay as they were.
+  writes_r, len_r = _relocate(state, cand, reloc_parts, row_r, col_r, drop)
+  writes_s, len_s = _swap(state, cand, swap_parts, row_s, col_s, drop)
+  chosen = jax.tree.map(lambda r, w: jnp.where(is_swap, w, r), writes_r,
+                        writes_s)
+  links_new = tuple(_write(arr, jnp.where(take, index, drop), value, drop)
+                    for arr, (index, value) in zip(state[:3], chosen))
+  length_new = jnp.where(take, jnp.where(is_swap, len_s, len_r), state[3])
+  new = links_new + (length_new,)
   touched_r = jnp.stack([p[row_r], up[row_r], wp[row_r],
                          reloc_parts[1][row_r, col_r],
                          reloc_parts[3][row_r, col_r], jnp.int32(-1)])
@@ -336,7 +366,8 @@ def step_with_savings(dist, speed, amask, pmask, nbr, state, rem,
                          swap_parts[1][row_s, col_s],
                          swap_parts[3][row_s, col_s],
                          swap_parts[4][row_s, col_s]])
-  touched = jnp.where(is_swap, touched_s, touched_r).astype(jnp.int32)
+  touched = jnp.where(take & is_swap, touched_s,
+                      jnp.where(take, touched_r, -1)).astype(jnp.int32)
   fresh = _savings_at(dist, new[0], new[1], new[2], jnp.maximum(touched, 0),
                       hop)
   slot = jnp.where(touched >= k, touched - k, n)

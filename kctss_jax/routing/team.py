@@ -17,6 +17,12 @@ from kctss_jax.ordered import ordered_sum
 from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
 
+# Instances of at least this many nodes (K + N) run their moves and
+# perturbations one restart at a time (`_move`): their steps cost far more
+# than a loop iteration's overhead, and each runs only its own steps
+# instead of the slowest lane's. Smaller ones are vmapped.
+SEQUENTIAL_NODES = 512
+
 
 def _compact(mask: jax.Array) -> jax.Array:
   """(L,) int32 order putting valid entries first, each group in index order."""
@@ -227,18 +233,34 @@ def _seeds(keys: jax.Array, restarts: int, rnd) -> jax.Array:
   return jax.vmap(per)(keys)
 
 
-@functools.partial(programs.stored_jit, static_argnames=("config", "symmetric"))
+@functools.partial(programs.stored_jit,
+                   static_argnames=("config", "symmetric", "sequential"))
 def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config,
-          symmetric: bool = False):
+          symmetric: bool = False, sequential: bool = False):
   """One round of inter-route moves and perturbations on every restart: (B, S, K, N).
 
   ``symmetric`` (static): every instance's ``dist`` equals its transpose.
+  ``sequential`` (static): the instances one after another (`lax.map`),
+  each with its restarts vmapped; otherwise the whole batch is vmapped.
+  The same routes either way.
   """
   seeds = _seeds(keys, routes.shape[1], rnd)
   search = functools.partial(_search, symmetric=symmetric)
-  search = jax.vmap(jax.vmap(search, in_axes=(None,) * 5 + (0, 0, None, None)),
-                    in_axes=(0,) * 7 + (None, None))
-  return search(dist, speed, amask, pmask, nbr, routes, seeds, config, True)
+  if not sequential:
+    search = jax.vmap(jax.vmap(search, in_axes=(None,) * 5 + (0, 0, None, None)),
+                      in_axes=(0,) * 7 + (None, None))
+    return search(dist, speed, amask, pmask, nbr, routes, seeds, config, True)
+
+  # One instance at a time, its restarts side by side: each instance runs
+  # its own number of steps (a loop vmapped over the batch runs every lane
+  # until the slowest one is done).
+  def instance(args):
+    d, sp, am, pm, nb, rs, ss = args
+    return jax.vmap(search, in_axes=(None,) * 5 + (0, 0, None, None))(
+        d, sp, am, pm, nb, rs, ss, config, True)
+
+  return jax.lax.map(instance, (dist, speed, amask, pmask, nbr, routes,
+                                seeds))
 
 
 @functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
@@ -309,7 +331,7 @@ def _teams(inst, nbr, routes, keys, config, symmetric: bool = False):
   moved = ordered
   for rnd in range(1, config.rounds + 1):
     moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
-                  symmetric)
+                  symmetric, dist.shape[-1] >= SEQUENTIAL_NODES)
     moved, moved_len = _order(dist, moved, keys, rnd, config,
                               _capacity(moved, config), False)
     best, best_len = _keep(moved, moved_len, best, best_len, speed, amask)
