@@ -18,9 +18,10 @@ from kctss_jax.routing import construct, links, moves, order, ruin, validate
 from kctss_jax.routing.types import Routes, RoutingConfig
 
 # Instances of at least this many nodes (K + N) run their moves and
-# perturbations one restart at a time (`_move`): their steps cost far more
-# than a loop iteration's overhead, and each runs only its own steps
-# instead of the slowest lane's. Smaller ones are vmapped.
+# perturbations one instance at a time, its restarts vmapped (`_move`):
+# their steps cost far more than a loop iteration's overhead, and each
+# instance runs only its own steps instead of the slowest lane's of the
+# batch. Smaller ones are vmapped whole. The routes are the same.
 SEQUENTIAL_NODES = 512
 
 
