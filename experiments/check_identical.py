@@ -27,7 +27,8 @@ import jax
 import numpy as np
 
 import kctss_jax
-from kctss_jax import maps, scenario, sweep
+from kctss_jax import scenario, sweep
+from kctss_jax.formats import movingai
 from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -54,7 +55,7 @@ def random_batch(seed: int, num: int, size: int, agents: int):
 
 
 def map_scenario():
-  grid = maps.load_movingai(ROOM)
+  grid = movingai.load_movingai(ROOM)
   free = grid.free
   region = scenario.largest_region(free)
   cells = np.argwhere(region)
