@@ -69,3 +69,37 @@ def chebyshev_covered(is_wp: np.ndarray, radius: int) -> np.ndarray:
 def rng():
   return np.random.default_rng(0)
 
+
+# Every executable a process compiles keeps a few memory mappings for its
+# machine code until JAX's caches drop it. A test worker compiles thousands
+# (hypothesis draws new shapes), and past the kernel's per-process mapping
+# limit (`vm.max_map_count`, 65530 by default) XLA can no longer load code: a
+# compilation-cache read fails, and the worker crashes (a segmentation
+# fault) while raising that error.
+# After a module whose worker holds more than `MAPPINGS_BEFORE_CLEARING`
+# mappings, JAX's caches are cleared (later calls load from the compilation
+# cache again). `KCTSS_TEST_MAPPINGS_LOG=FILE` appends each module's count.
+MAPPINGS_BEFORE_CLEARING = 30000
+
+
+def _mappings() -> int:
+  """The process's memory mappings (0 where /proc is not there)."""
+  try:
+    with open("/proc/self/maps", "rb") as f:
+      return sum(1 for _ in f)
+  except OSError:
+    return 0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _bounded_mappings():
+  yield
+  count = _mappings()
+  if os.environ.get("KCTSS_TEST_MAPPINGS_LOG"):
+    with open(os.environ["KCTSS_TEST_MAPPINGS_LOG"], "a") as f:
+      f.write(f"{os.getpid()} {count} {os.environ.get('PYTEST_CURRENT_TEST', '')}\n")
+  if count > MAPPINGS_BEFORE_CLEARING:
+    import gc  # pylint: disable=g-import-not-at-top
+    import jax  # pylint: disable=g-import-not-at-top
+    jax.clear_caches()
+    gc.collect()
