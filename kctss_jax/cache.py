@@ -2,9 +2,9 @@
 
 On by default when the package is imported: programs compiled by one process
 (a notebook kernel, a sweep worker, a CI run) are stored under the user's cache
-folder and loaded by the next one with the same JAX version and shapes. JAX
-writes each entry through a temporary file and a rename, so several processes
-of one sweep can share the folder.
+folder and loaded by the next one with the same JAX version and shapes. With
+a size limit set (as here), JAX reads and writes entries under a lock file in
+the folder, so several processes of one sweep can share it.
 
 Beside the compiled programs, `programs.stored_jit` keeps the traced
 programs and their executables (folder ``programs``) so a new process skips
