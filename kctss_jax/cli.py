@@ -34,11 +34,13 @@ import jax
 import numpy as np
 
 import kctss_jax
-from kctss_jax import cache, durable, parallel, planner
-from kctss_jax import sweep as sweep_lib
+from kctss_jax import cache, durable, planner, programs
 from kctss_jax import scenario as scenario_lib
-from kctss_jax.formats import config_fields, plan_export, scenario_file
 from kctss_jax.types import PlannerConfig
+
+# The commands' own modules (files, sweeps, devices) are imported by the
+# command that needs them: `kctss` alone, the first command a user runs,
+# does not wait for them.
 
 EXIT_DATA = 1  # bad input data or an I/O error
 EXIT_USAGE = 2  # argparse's code for a command line that does not parse
@@ -68,6 +70,7 @@ def _seed(text):
 
 def _setting(text):
   """`--set KEY=VALUE`: (section, name, value), checked by the field's type."""
+  from kctss_jax.formats import config_fields  # pylint: disable=g-import-not-at-top
   try:
     key, value = config_fields.parse_assignment(text)
     found = config_fields.find_setting(key)
@@ -338,6 +341,7 @@ def _print_plan(summary: dict) -> None:
 
 def run_plan(args, parser) -> int:
   """`kctss plan`: one scenario from files, plan files out (one folder)."""
+  from kctss_jax.formats import plan_export, scenario_file  # pylint: disable=g-import-not-at-top
   if args.scenario and (args.map or args.team):
     parser.error("plan: give either --scenario or --map with --team, not both")
   if not args.scenario and not (args.map and args.team):
@@ -388,6 +392,7 @@ def run_plan(args, parser) -> int:
 
 def sweep_options(args) -> tuple[dict, str]:
   """The sweep's settings (config file, then flags) and the results path."""
+  from kctss_jax import sweep as sweep_lib  # pylint: disable=g-import-not-at-top
   options = sweep_lib.read_config(args.config) if args.config else {}
   flags = {dest: getattr(args, "sweep_" + dest) for dest in _SWEEP_FLAGS}
   if flags["maps"] is not None or flags["sizes"] is not None:
@@ -417,6 +422,8 @@ def format_summary(entries: list[dict]) -> str:
 
 def run_sweep(args) -> int:
   """`kctss sweep`: run or resume a sweep into its results file."""
+  from kctss_jax import parallel  # pylint: disable=g-import-not-at-top
+  from kctss_jax import sweep as sweep_lib  # pylint: disable=g-import-not-at-top
   try:
     options, out = sweep_options(args)
     spec = sweep_lib.spec_from_options(options)
@@ -508,16 +515,21 @@ def run_batch(args) -> int:
   rng = np.random.default_rng(args.seed)
   print(f"kctss: planning {args.batch} scenarios of {args.size}x{args.size} "
         f"cells, {args.agents} agents each ...", file=sys.stderr, flush=True)
-  scenarios = [scenario_lib.random_scenario(
-      rng, height=args.size, width=args.size, num_agents=args.agents,
-      num_obstacles=args.obstacles) for _ in range(args.batch)]
-  batch = scenario_lib.stack(scenarios)
-  config = PlannerConfig(use_competency=not args.no_competency,
-                         routing=args.routing)
-  t0 = time.perf_counter()
-  plan_ = planner.plan_batch(batch, jax.random.key(args.seed), config)
-  jax.block_until_ready(plan_)
-  elapsed = time.perf_counter() - t0
+  # The last run with these flags names the programs planning will use:
+  # they are read from the cache while the scenarios are drawn.
+  tag = " ".join(f"{k}={getattr(args, k)!r}" for k in sorted(_BATCH_DEFAULTS)
+                 if k != "json")
+  with programs.expect("kctss " + tag):
+    scenarios = [scenario_lib.random_scenario(
+        rng, height=args.size, width=args.size, num_agents=args.agents,
+        num_obstacles=args.obstacles) for _ in range(args.batch)]
+    batch = scenario_lib.stack(scenarios)
+    config = PlannerConfig(use_competency=not args.no_competency,
+                           routing=args.routing)
+    t0 = time.perf_counter()
+    plan_ = planner.plan_batch(batch, jax.random.key(args.seed), config)
+    jax.block_until_ready(plan_)
+    elapsed = time.perf_counter() - t0
   rows = summary_rows(batch, plan_)
   print(format_table(rows))
   print(f"\nplanned {args.batch} scenarios in {elapsed:.1f} s (compilation "

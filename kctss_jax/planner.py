@@ -40,6 +40,7 @@ import numpy as np
 from kctss_jax import buckets
 from kctss_jax import minmax_stage
 from kctss_jax import parallel
+from kctss_jax import programs
 from kctss_jax import stages
 from kctss_jax.parallel import batch_keys
 from kctss_jax.scenario import is_batched, stack
@@ -124,9 +125,9 @@ def _minmax_routes(batch, cov, alloc, keys, config):
   b, k = batch.agent_mask.shape
   count = int(np.max(np.sum(np.asarray(alloc.mask), axis=1)))
   width = min(capacity, buckets.pow2_quarters(max(count, 1)))
-  part = alloc.replace(rc=alloc.rc[:, :width], xy=alloc.xy[:, :width],
-                       mask=alloc.mask[:, :width],
-                       start_dist=alloc.start_dist[:, :, :width])
+  part = alloc.replace(rc=_columns(alloc.rc, width), xy=_columns(alloc.xy, width),
+                       mask=_columns(alloc.mask, width),
+                       start_dist=_columns(alloc.start_dist, width, axis=2))
   core_config = minmax_stage.routing_config(config.tsp_objective)
   size = minmax_stage.chunk_size(b, k + width)
   pieces = []
@@ -146,6 +147,19 @@ def _minmax_routes(batch, cov, alloc, keys, config):
                       constant_values=-1)
   alloc = minmax_stage.reassign(batch, cov, alloc, jax.device_put(assignment))
   return alloc, routes, fwd, rev
+
+
+def _columns(x: jax.Array, width: int, axis: int = 1) -> jax.Array:
+  """The first ``width`` entries of ``x`` along ``axis``, on the device.
+
+  Sliced on the host (the stage before has finished: its mask was just
+  read): an eager slice of a device array compiles a program per shape,
+  tens of milliseconds each in a new process.
+  """
+  if x.shape[axis] == width:
+    return x
+  index = (slice(None),) * axis + (slice(0, width),)
+  return jax.device_put(np.asarray(x)[index])
 
 
 def _check_eta(eta, b: int, num_agents: int):
@@ -200,8 +214,22 @@ def plan_batch(batch: Scenario, key: chex.Array,
   elif not isinstance(tsp_workers, int) or tsp_workers < 1:
     raise ValueError(f"tsp_workers: must be an integer >= 1, got {tsp_workers!r}")
   core = functools.partial(plan_core, config=config, tsp_workers=tsp_workers)
-  return parallel.map_batch(core, (batch, keys, eta), devices=devs,
-                            chunk_size=chunk_size, pad_values=PAD_VALUES)
+  with programs.expect(_call_tag(batch, keys, eta, config, devs, chunk_size,
+                                 tsp_workers)):
+    return parallel.map_batch(core, (batch, keys, eta), devices=devs,
+                              chunk_size=chunk_size, pad_values=PAD_VALUES)
+
+
+def _call_tag(batch, keys, eta, config, devices, chunk_size, tsp_workers) -> str:
+  """What a `plan_batch` call's programs follow from, bar the data: the
+  settings, the devices and the inputs' structure, shapes and dtypes (for
+  `programs.expect`, which reads ahead the programs of the last such call)."""
+  leaves, tree = jax.tree_util.tree_flatten((batch, keys, eta))
+  shapes = " ".join(f"{getattr(x, 'dtype', type(x).__name__)}{list(np.shape(x))}"
+                    for x in leaves)
+  return "\n".join(["plan_batch", repr(config), str(tree), shapes,
+                    repr([str(d) for d in devices]), repr(chunk_size),
+                    repr(tsp_workers)])
 
 
 def plan(scenario: Scenario, key: chex.Array,

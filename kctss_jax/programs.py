@@ -16,6 +16,13 @@ Other calls (inputs sharded over several devices), and programs whose
 executable came from the compilation cache, compile through that cache as
 before.
 
+Reading those executables is most of what a warm process's first call
+still pays. `expect` marks a block (the planner marks each `plan_batch`
+call, tagged by its settings and input shapes): the programs the block used
+are listed under its tag (a ``.jaxlist`` file), and the next block with
+that tag, in this process or another, has a background thread read them
+and their executables while it runs.
+
 Calls inside another trace (a caller's `jax.jit` or `vmap`), calls while the
 compilation cache is off (``KCTSS_CACHE=0``) or the programs folder is
 (``KCTSS_PROGRAMS=0``: the test suite does this, so its compiled programs
@@ -27,6 +34,9 @@ keep it where only its user writes.
 """
 from __future__ import annotations
 
+import atexit
+import collections
+import contextlib
 import functools
 import hashlib
 import inspect
@@ -47,8 +57,10 @@ FOLDER = "programs"
 _OFF = ("0", "off", "false", "no")
 SUFFIX = ".jaxprog"
 EXE_SUFFIX = ".jaxexe"
+LIST_SUFFIX = ".jaxlist"
 _FORMAT = b"kctss-program-1\n"
 _EXE_FORMAT = b"kctss-executable-1\n"
+_LIST_FORMAT = "kctss-programs-1"
 _CACHE_HIT = "/jax/compilation_cache/cache_hits"   # JAX's monitoring event
 # The folder is trimmed (oldest first) beyond this size.
 _MAX_BYTES = 1 * 2**30
@@ -58,7 +70,7 @@ _TRACE_FLAGS = ("jax_enable_x64", "jax_default_prng_impl",
                 "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion")
 _LOG = logging.getLogger(__name__)
 _ALL = weakref.WeakSet()  # every StoredFunction, for `forget`
-_counts = {"traced": 0, "loaded": 0, "executables": 0}
+_counts = {"traced": 0, "loaded": 0, "executables": 0, "read_ahead": 0}
 _counts_lock = threading.Lock()
 
 
@@ -134,8 +146,9 @@ def _spec_text(spec: jax.ShapeDtypeStruct) -> str:
 
 
 def counts() -> dict:
-  """Programs traced (and stored), programs loaded from disk and compiled
-  executables loaded from disk so far."""
+  """Programs traced (and stored), programs loaded from disk, compiled
+  executables loaded from disk, and how many of those programs a background
+  thread had read ahead (`expect`), so far."""
   with _counts_lock:
     return dict(_counts)
 
@@ -185,6 +198,8 @@ class StoredFunction:
       runner = self._runner(place, mem_key, specs, in_tree, static)
     if runner is False:
       return self._jitted(*args, **kwargs)
+    if _recorders:
+      _note(runner.path)
     if _default_device_only(leaves):
       call = runner.executable(specs)
     else:
@@ -202,12 +217,16 @@ class StoredFunction:
                         mem_key[2]])
       path = os.path.join(place, hashlib.sha256(text.encode()).hexdigest()
                           + SUFFIX)
-      runner = _load(path)
+      runner = _PREFETCH.take(path)
+      if runner is None:
+        runner = _load(path)
       if runner is not None:
         _LOG.debug("Loaded stored program %s for jit", self.__name__)
       else:
         runner = self._export(path, specs, in_tree, dict(static))
       self._runners[mem_key] = runner
+      if runner is not False:
+        _held.add(runner.path)
       return runner
 
   def _export(self, path, specs, in_tree, static):
@@ -242,6 +261,8 @@ class StoredFunction:
 
 def forget() -> None:
   """Drops the programs held in memory (the next call reads the folder again)."""
+  _PREFETCH.drop()
+  _held.clear()
   for stored in list(_ALL):
     with stored._lock:  # pylint: disable=protected-access
       stored._runners.clear()  # pylint: disable=protected-access
@@ -263,7 +284,7 @@ def _remove(path: str) -> None:
     pass
 
 
-def _load(path: str):
+def _load(path: str, count: bool = True):
   """The runner stored at ``path``, or None when it is missing or unreadable."""
   data = _read(path)
   if data is None:
@@ -278,7 +299,8 @@ def _load(path: str):
   except Exception:  # noqa: BLE001 (a damaged entry is traced again)
     _remove(path)
     return None
-  _count("loaded")
+  if count:
+    _count("loaded")
   return _Runner(path, exported, out_tree)
 
 
@@ -342,7 +364,7 @@ def _machine_digest() -> bytes:
   return hashlib.sha256(_machine().encode()).digest()
 
 
-def _load_executable(path: str):
+def _load_executable(path: str, count: bool = True):
   """The executable stored at ``path`` for this CPU, or None."""
   data = _read(path)
   head = _EXE_FORMAT + _machine_digest()
@@ -354,7 +376,8 @@ def _load_executable(path: str):
   except Exception:  # noqa: BLE001 (a damaged entry is compiled again)
     _remove(path)
     return None
-  _count("executables")
+  if count:
+    _count("executables")
   return compiled
 
 
@@ -376,7 +399,7 @@ def _trim(place: str) -> None:
   """Removes the oldest stored programs beyond `_MAX_BYTES`."""
   entries = []
   for name in os.listdir(place):
-    if name.endswith((SUFFIX, EXE_SUFFIX)):
+    if name.endswith((SUFFIX, EXE_SUFFIX, LIST_SUFFIX)):
       path = os.path.join(place, name)
       try:
         st = os.stat(path)
@@ -394,6 +417,180 @@ def _trim(place: str) -> None:
       pass
 
 
+class _Prefetcher:
+  """Stored programs and their executables read in a background thread.
+
+  Reading an executable is most of the cost of a warm process's first call
+  (tens to hundreds of milliseconds each); XLA reads it with the GIL
+  released, so a thread that reads the next programs while the caller's
+  thread dispatches and waits for the device hides much of it. `take`
+  hands a program over to the first call that needs it: one read by the
+  thread, one still queued (the caller reads it itself, now), or one being
+  read (the caller waits for it).
+  """
+
+  def __init__(self):
+    self._lock = threading.Lock()
+    self._queue = collections.deque()   # program paths not started
+    self._busy = {}                     # path -> Event, being read
+    self._ready = {}                    # path -> (runner, executable read)
+    self._thread = None
+    self._stop = False
+    self._generation = 0                # `drop` discards reads under way
+
+  def start(self, paths) -> None:
+    """Queues the programs at ``paths`` not held or queued already."""
+    with self._lock:
+      if self._stop:
+        return
+      for path in paths:
+        if (path in _held or path in self._busy or path in self._ready
+            or path in self._queue):
+          continue
+        self._queue.append(path)
+      if self._queue and (self._thread is None or not self._thread.is_alive()):
+        self._thread = threading.Thread(target=self._work, daemon=True,
+                                        name="kctss-programs")
+        self._thread.start()
+
+  def _work(self) -> None:
+    while True:
+      with self._lock:
+        if not self._queue or self._stop:
+          return
+        path = self._queue.popleft()
+        done = self._busy[path] = threading.Event()
+        generation = self._generation
+      result = None
+      try:
+        runner = _load(path, count=False)
+        if runner is not None:
+          exe = _load_executable(runner.path[:-len(SUFFIX)] + EXE_SUFFIX,
+                                 count=False)
+          runner._executable = exe  # pylint: disable=protected-access
+          result = (runner, exe is not None)
+      finally:
+        with self._lock:
+          del self._busy[path]
+          if result is not None and generation == self._generation:
+            self._ready[path] = result
+        done.set()
+
+  def take(self, path: str):
+    """The runner read for ``path`` (counted as loaded), or None."""
+    with self._lock:
+      if path in self._queue:
+        self._queue.remove(path)
+        return None
+      done = self._busy.get(path)
+    if done is not None:
+      done.wait()
+    with self._lock:
+      result = self._ready.pop(path, None)
+    if result is None:
+      return None
+    runner, has_executable = result
+    _count("read_ahead")
+    _count("loaded")
+    if has_executable:
+      _count("executables")
+    return runner
+
+  def drop(self) -> None:
+    """Forgets the queue and the programs read but not taken."""
+    with self._lock:
+      self._queue.clear()
+      self._ready.clear()
+      self._generation += 1
+
+  def close(self) -> None:
+    """Stops the thread after its current read (at exit)."""
+    with self._lock:
+      self._stop = True
+      self._queue.clear()
+      thread = self._thread
+    if thread is not None:
+      thread.join()
+
+
+_PREFETCH = _Prefetcher()
+atexit.register(_PREFETCH.close)
+_held = set()       # paths of the programs some StoredFunction holds
+_recorders = []     # the program paths used in each open `expect` block
+_recorders_lock = threading.Lock()
+
+
+def _note(path: str) -> None:
+  """Adds ``path`` to every open `expect` block's programs (in first-use order)."""
+  with _recorders_lock:
+    for used in _recorders:
+      if path not in used:
+        used[path] = None
+
+
+def _list_path(place: str, tag: str) -> str:
+  text = "\n".join([_LIST_FORMAT, _sources_digest(), _environment(), tag])
+  return os.path.join(place, hashlib.sha256(text.encode()).hexdigest()
+                      + LIST_SUFFIX)
+
+
+def _read_list(path: str) -> list[str]:
+  """The program file names listed at ``path`` (none when unreadable)."""
+  data = _read(path)
+  if data is None:
+    return []
+  lines = data.decode("ascii", errors="replace").splitlines()
+  if not lines or lines[0] != _LIST_FORMAT:
+    return []
+  return [n for n in lines[1:] if n.endswith(SUFFIX) and os.sep not in n]
+
+
+@contextlib.contextmanager
+def expect(tag: str):
+  """Reads ahead the programs that a block tagged ``tag`` used last time.
+
+  The block's stored programs (those of every thread, in the order of their
+  first use) are listed on disk under ``tag`` when it ends without an
+  error; the next block with the same tag (in this process or another) has
+  a background thread read those programs and their executables while it
+  runs, each handed over when its first call comes (`_Prefetcher`). A
+  program the block no longer uses is read for nothing; one it now uses
+  and the list lacks is read when called, as without the list. Results are
+  the same either way.
+
+  Args:
+    tag: what the block's programs follow from, e.g. a call's settings and
+      input shapes (any text; hashed with the package's sources).
+  """
+  place = folder()
+  if place is None:
+    yield
+    return
+  path = _list_path(place, tag)
+  known = _read_list(path)
+  if known:
+    _PREFETCH.start([os.path.join(place, name) for name in known])
+  used = {}
+  with _recorders_lock:
+    _recorders.append(used)
+  ok = False
+  try:
+    yield
+    ok = True
+  finally:
+    with _recorders_lock:
+      del _recorders[next(i for i, r in enumerate(_recorders) if r is used)]
+      last = not _recorders
+    if last:
+      _PREFETCH.drop()
+    names = [os.path.basename(p) for p in used]
+    if ok and names and names != known:
+      try:
+        durable.atomic_write(path, "\n".join([_LIST_FORMAT, *names, ""]).encode())
+      except OSError:
+        pass
+
+
 def stored_jit(fun=None, *, static_argnames=()):
   """Like `jax.jit`, with the lowered program kept on disk across processes.
 
@@ -408,4 +605,4 @@ def stored_jit(fun=None, *, static_argnames=()):
   return StoredFunction(fun, static_argnames)
 
 
-__all__ = ["StoredFunction", "counts", "folder", "forget", "stored_jit"]
+__all__ = ["StoredFunction", "counts", "expect", "folder", "forget", "stored_jit"]

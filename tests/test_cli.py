@@ -327,3 +327,18 @@ def test_sweep_set_reaches_every_other_config_field(tmp_path, capsys):
   assert capsys.readouterr().out.splitlines()[-1].startswith("1 work items, 0 done")
   assert cli.main(["sweep", "--set", "nope=1", "--out", str(tmp_path / "r.csv")]) == 1
   assert "unknown setting 'nope'" in capsys.readouterr().err
+
+
+def test_the_random_batch_does_not_import_the_other_commands_modules():
+  import subprocess
+  import sys
+  code = ("import sys\nfrom kctss_jax import cli\n"
+          "cli.build_parser().parse_args([])\n"
+          "print(' '.join(sorted(m for m in sys.modules if m.startswith('kctss_jax'))))")
+  out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                       text=True).stdout.split()
+  assert "kctss_jax.planner" in out
+  for name in ("kctss_jax.sweep", "kctss_jax.formats.plan_export",
+               "kctss_jax.formats.scenario_file", "kctss_jax.formats.config_fields",
+               "kctss_jax.studies"):
+    assert name not in out, name

@@ -181,7 +181,88 @@ def test_planner_identical_traced_stored_and_loaded(folder, monkeypatch):
   monkeypatch.setattr(programs, "folder", lambda: str(folder))
   stored = run()
   programs.forget()
-  loaded_before = programs.counts()["loaded"]
+  before = programs.counts()
   loaded = run()
-  assert programs.counts()["loaded"] > loaded_before
+  after = programs.counts()
+  assert after["loaded"] > before["loaded"]
+  # The call before listed its programs: this one read them ahead.
+  assert after["read_ahead"] > before["read_ahead"]
   assert _same(plain, stored) and _same(plain, loaded)
+
+
+def _list_files(folder):
+  return [n for n in os.listdir(folder) if n.endswith(programs.LIST_SUFFIX)]
+
+
+def test_expect_reads_the_last_blocks_programs_ahead(folder):
+  first = programs.stored_jit(_shifted, static_argnames="offset")
+  second = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.arange(6.0), key=jax.random.key(3))
+  offset = _unseen_offset()
+
+  def block():
+    with programs.expect("two programs"):
+      a = first(pair, 2.0, offset=offset)
+      return a, second(a, 0.5, power=2)
+
+  want = block()
+  assert _same(want[0], jax.jit(_shifted, static_argnames="offset")(pair, 2.0, offset=offset))
+  (listed,) = _list_files(folder)
+  names = (folder / listed).read_text().split()[1:]
+  # Both programs, in the order of their first call.
+  assert len(names) == 2 and all((folder / n).exists() for n in names)
+  programs.forget()
+  before = programs.counts()
+  with count_traces() as traces:
+    got = block()
+  after = programs.counts()
+  assert _same(got, want)
+  assert after["traced"] == before["traced"]
+  assert after["loaded"] == before["loaded"] + 2
+  # The first program may be taken from the queue by its caller before the
+  # background thread starts it; the second one is read ahead.
+  assert after["read_ahead"] - before["read_ahead"] >= 1
+  assert traces["_shifted"] == 1 and traces["_noisy_sum"] == 1
+  # The list is unchanged (not rewritten with the same names).
+  assert _list_files(folder) == [listed]
+  assert (folder / listed).read_text().split()[1:] == names
+
+
+def test_expect_with_a_stale_list_or_an_error(folder):
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.ones(4), key=jax.random.key(5))
+  with programs.expect("changing"):
+    want = stored(pair, 1.0, power=2)
+  (listed,) = _list_files(folder)
+  # A list naming a program that is gone, or damaged, is only a wasted read.
+  (folder / listed).write_text(f"kctss-programs-1\n{'0' * 64}{programs.SUFFIX}\n"
+                               "../outside.jaxprog\n")
+  programs.forget()
+  with programs.expect("changing"):
+    got = stored(pair, 1.0, power=2)
+    other = stored(pair, 1.0, power=3)
+  assert _same(got, want)
+  assert _same(other, jax.jit(_noisy_sum, static_argnames="power")(pair, 1.0, power=3))
+  names = (folder / listed).read_text().split()[1:]
+  assert len(names) == 2 and all((folder / n).exists() for n in names)
+  # A block that raises lists nothing.
+  with pytest.raises(RuntimeError):
+    with programs.expect("fails"):
+      stored(pair, 2.0, power=2)
+      raise RuntimeError("stop")
+  assert _list_files(folder) == [listed]
+  # Nested blocks each list what ran inside them.
+  with programs.expect("outer"):
+    stored(pair, 1.0, power=2)
+    with programs.expect("inner"):
+      stored(pair, 1.0, power=3)
+  assert len(_list_files(folder)) == 3
+
+
+def test_expect_is_plain_without_the_folder(monkeypatch):
+  monkeypatch.setattr(programs, "folder", lambda: None)
+  stored = programs.stored_jit(_noisy_sum, static_argnames="power")
+  pair = _Pair(x=jnp.ones(3), key=jax.random.key(6))
+  with programs.expect("off"):
+    got = stored(pair, 1.0, power=1)
+  assert _same(got, jax.jit(_noisy_sum, static_argnames="power")(pair, 1.0, power=1))
