@@ -41,7 +41,8 @@ def child(args) -> dict:
   batch = scenario_lib.stack([scenario_lib.random_scenario(
       rng, height=args.size, width=args.size, num_agents=args.agents,
       num_obstacles=args.obstacles) for _ in range(args.batch)])
-  config = PlannerConfig(routing=args.routing)
+  config = PlannerConfig() if args.routing is None else PlannerConfig(
+      routing=args.routing)
   calls = []
   for _ in range(3):
     w, c = time.perf_counter(), _cpu()
@@ -52,7 +53,8 @@ def child(args) -> dict:
               warm_wall_s=calls[2][0], warm_cpu_s=calls[2][1],
               first_over_warm_wall=calls[0][0] / calls[2][0],
               first_over_warm_cpu=calls[0][1] / calls[2][1],
-              load=os.getloadavg()[0], programs=programs.counts())
+              load=os.getloadavg()[0], routing=config.routing,
+              programs=programs.counts())
 
 
 def main():
@@ -66,7 +68,8 @@ def main():
   parser.add_argument("--agents", type=int, default=6)
   parser.add_argument("--obstacles", type=int, default=6)
   parser.add_argument("--seed", type=int, default=0)
-  parser.add_argument("--routing", choices=("paper", "minmax"), default="paper")
+  parser.add_argument("--routing", choices=("paper", "minmax"), default=None,
+                      help="the planner's routing (default: PlannerConfig's)")
   parser.add_argument("--out", default=None, help="JSON file written")
   parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
   args = parser.parse_args()

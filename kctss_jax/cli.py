@@ -34,13 +34,14 @@ import jax
 import numpy as np
 
 import kctss_jax
-from kctss_jax import cache, durable, planner, programs
+from kctss_jax import cache, durable, programs
 from kctss_jax import scenario as scenario_lib
 from kctss_jax.types import PlannerConfig
 
-# The commands' own modules (files, sweeps, devices) are imported by the
-# command that needs them: `kctss` alone, the first command a user runs,
-# does not wait for them.
+# The commands' own modules (the planner, files, sweeps, devices) are
+# imported by the command that needs them: `kctss` alone, the first command
+# a user runs, does not wait for the others, and imports the planner while
+# its stored programs are read (`run_batch`).
 
 EXIT_DATA = 1  # bad input data or an I/O error
 EXIT_USAGE = 2  # argparse's code for a command line that does not parse
@@ -520,6 +521,7 @@ def run_batch(args) -> int:
   tag = " ".join(f"{k}={getattr(args, k)!r}" for k in sorted(_BATCH_DEFAULTS)
                  if k != "json")
   with programs.expect("kctss " + tag):
+    from kctss_jax import planner  # pylint: disable=g-import-not-at-top
     scenarios = [scenario_lib.random_scenario(
         rng, height=args.size, width=args.size, num_agents=args.agents,
         num_obstacles=args.obstacles) for _ in range(args.batch)]

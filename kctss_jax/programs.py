@@ -20,8 +20,9 @@ Reading those executables is most of what a warm process's first call
 still pays. `expect` marks a block (the planner marks each `plan_batch`
 call, tagged by its settings and input shapes): the programs the block used
 are listed under its tag (a ``.jaxlist`` file), and the next block with
-that tag, in this process or another, has a background thread read them
-and their executables while it runs.
+that tag, in this process or another, has background threads read them
+and their executables while it runs (XLA reads an executable with the GIL
+released, so the block's own thread goes on meanwhile).
 
 Calls inside another trace (a caller's `jax.jit` or `vmap`), calls while the
 compilation cache is off (``KCTSS_CACHE=0``) or the programs folder is
@@ -147,8 +148,8 @@ def _spec_text(spec: jax.ShapeDtypeStruct) -> str:
 
 def counts() -> dict:
   """Programs traced (and stored), programs loaded from disk, compiled
-  executables loaded from disk, and how many of those programs a background
-  thread had read ahead (`expect`), so far."""
+  executables loaded from disk, and how many of those programs background
+  threads had read ahead (`expect`), so far."""
   with _counts_lock:
     return dict(_counts)
 
@@ -418,15 +419,15 @@ def _trim(place: str) -> None:
 
 
 class _Prefetcher:
-  """Stored programs and their executables read in a background thread.
+  """Stored programs and their executables read in background threads.
 
   Reading an executable is most of the cost of a warm process's first call
   (tens to hundreds of milliseconds each); XLA reads it with the GIL
-  released, so a thread that reads the next programs while the caller's
-  thread dispatches and waits for the device hides much of it. `take`
-  hands a program over to the first call that needs it: one read by the
-  thread, one still queued (the caller reads it itself, now), or one being
-  read (the caller waits for it).
+  released, so threads that read the next programs while the caller's
+  thread dispatches and waits for the device hide much of it. `take`
+  hands a program over to the first call that needs it: one already read,
+  one still queued (the caller reads it itself, now), or one being read
+  (the caller waits for it).
   """
 
   def __init__(self):
@@ -434,7 +435,8 @@ class _Prefetcher:
     self._queue = collections.deque()   # program paths not started
     self._busy = {}                     # path -> Event, being read
     self._ready = {}                    # path -> (runner, executable read)
-    self._thread = None
+    self._threads = []
+    self._running = 0                   # threads not yet past their last read
     self._stop = False
     self._generation = 0                # `drop` discards reads under way
 
@@ -448,15 +450,22 @@ class _Prefetcher:
             or path in self._queue):
           continue
         self._queue.append(path)
-      if self._queue and (self._thread is None or not self._thread.is_alive()):
-        self._thread = threading.Thread(target=self._work, daemon=True,
-                                        name="kctss-programs")
-        self._thread.start()
+      while self._running < min(_READERS, len(self._queue)):
+        self._running += 1
+        thread = threading.Thread(target=self._work, daemon=True,
+                                  name="kctss-programs")
+        try:
+          thread.start()
+        except RuntimeError:  # no more threads: the callers read them
+          self._running -= 1
+          break
+        self._threads = [t for t in self._threads if t.is_alive()] + [thread]
 
   def _work(self) -> None:
     while True:
       with self._lock:
         if not self._queue or self._stop:
+          self._running -= 1
           return
         path = self._queue.popleft()
         done = self._busy[path] = threading.Event()
@@ -504,15 +513,18 @@ class _Prefetcher:
       self._generation += 1
 
   def close(self) -> None:
-    """Stops the thread after its current read (at exit)."""
+    """Stops the threads after their current reads (at exit)."""
     with self._lock:
       self._stop = True
       self._queue.clear()
-      thread = self._thread
-    if thread is not None:
+      threads = list(self._threads)
+    for thread in threads:
       thread.join()
 
 
+# Threads reading ahead: two keep the next large executable coming while a
+# smaller one is read.
+_READERS = 2
 _PREFETCH = _Prefetcher()
 atexit.register(_PREFETCH.close)
 _held = set()       # paths of the programs some StoredFunction holds
@@ -552,7 +564,7 @@ def expect(tag: str):
   The block's stored programs (those of every thread, in the order of their
   first use) are listed on disk under ``tag`` when it ends without an
   error; the next block with the same tag (in this process or another) has
-  a background thread read those programs and their executables while it
+  background threads read those programs and their executables while it
   runs, each handed over when its first call comes (`_Prefetcher`). A
   program the block no longer uses is read for nothing; one it now uses
   and the list lacks is read when called, as without the list. Results are

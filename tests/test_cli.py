@@ -337,8 +337,10 @@ def test_the_random_batch_does_not_import_the_other_commands_modules():
           "print(' '.join(sorted(m for m in sys.modules if m.startswith('kctss_jax'))))")
   out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                        text=True).stdout.split()
-  assert "kctss_jax.planner" in out
-  for name in ("kctss_jax.sweep", "kctss_jax.formats.plan_export",
+  assert "kctss_jax.cli" in out
+  # The planner too is imported by the command, once its programs are being
+  # read ahead (`run_batch`).
+  for name in ("kctss_jax.planner", "kctss_jax.sweep", "kctss_jax.formats.plan_export",
                "kctss_jax.formats.scenario_file", "kctss_jax.formats.config_fields",
                "kctss_jax.studies"):
     assert name not in out, name
