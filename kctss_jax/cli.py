@@ -24,6 +24,7 @@ stdout is for people, and progress goes to stderr.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import json
 import os
@@ -573,6 +574,11 @@ def main(argv=None) -> int:
   parser = build_parser()
   args = parser.parse_args(argv)
   _batch_flags_with_command(args, parser)
+  if argv is None:
+    # The process is the command: the modules' objects (JAX's are many)
+    # live as long as it does, kept out of the garbage collector's full
+    # passes (~0.1 s each). A caller passing argv keeps its collector as is.
+    gc.freeze()
   name = "kctss" + (f" {args.command}" if args.command else "")
   try:
     return _dispatch(args, parser)
