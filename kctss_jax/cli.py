@@ -24,6 +24,7 @@ stdout is for people, and progress goes to stderr.
 from __future__ import annotations
 
 import argparse
+import atexit
 import gc
 import importlib
 import json
@@ -570,25 +571,54 @@ def _dispatch(args, parser) -> int:
 
 
 def main(argv=None) -> int:
-  """Runs `kctss`; returns the exit code (argparse exits 2 by itself)."""
+  """Runs `kctss`; returns the exit code (argparse exits 2 by itself).
+
+  With ``argv`` None the process is the command: it ends here, once the
+  output is flushed and the exit handlers have run (`_end_process`).
+  """
   parser = build_parser()
   args = parser.parse_args(argv)
   _batch_flags_with_command(args, parser)
   if argv is None:
-    # The process is the command: the modules' objects (JAX's are many)
-    # live as long as it does, kept out of the garbage collector's full
-    # passes (~0.1 s each). A caller passing argv keeps its collector as is.
+    # The modules' objects (JAX's are many) live as long as the process:
+    # kept out of the garbage collector's full passes (~0.1 s each). A
+    # caller passing argv keeps its collector as it is.
     gc.freeze()
   name = "kctss" + (f" {args.command}" if args.command else "")
   try:
-    return _dispatch(args, parser)
+    code = _dispatch(args, parser)
   except KeyboardInterrupt:
     print(f"{name}: interrupted", file=sys.stderr)
-    return EXIT_INTERRUPTED
+    code = EXIT_INTERRUPTED
   except (ValueError, OSError) as e:
     message = " ".join(str(e).split())  # one line
     print(f"{name}: error: {message}", file=sys.stderr)
-    return EXIT_DATA
+    code = EXIT_DATA
+  if argv is None:
+    _end_process(code)
+  return code
+
+
+def _end_process(code: int) -> None:
+  """Exits with ``code`` without tearing the interpreter down.
+
+  Output is flushed and the exit handlers run (JAX's, logging's, the stored
+  programs' readers); what is skipped is freeing every module's objects one
+  by one (the compiled programs' memory among them: ~0.5 s of a warm
+  `kctss`), which the system reclaims at once.
+  """
+  for stream in (sys.stdout, sys.stderr):
+    try:
+      stream.flush()
+    except (OSError, ValueError):  # a closed pipe or stream
+      pass
+  atexit._run_exitfuncs()  # pylint: disable=protected-access
+  for stream in (sys.stdout, sys.stderr):
+    try:
+      stream.flush()
+    except (OSError, ValueError):
+      pass
+  os._exit(code)
 
 
 if __name__ == "__main__":

@@ -344,3 +344,20 @@ def test_the_random_batch_does_not_import_the_other_commands_modules():
                "kctss_jax.formats.scenario_file", "kctss_jax.formats.config_fields",
                "kctss_jax.studies"):
     assert name not in out, name
+
+
+def test_the_command_ends_its_process_with_its_output_written(tmp_path):
+  import subprocess
+  import sys
+  out = tmp_path / "plan.json"
+  done = subprocess.run(
+      [sys.executable, "-m", "kctss_jax", "--batch", "1", "--agents", "2", "--size",
+       "12", "--obstacles", "1", "--json", str(out)],
+      capture_output=True, text=True, check=False)
+  assert done.returncode == 0, done.stderr
+  assert "makespan_s" in done.stdout and "planned 1 scenarios" in done.stdout
+  assert len(json.loads(out.read_text())["scenarios"]) == 1
+  bad = subprocess.run([sys.executable, "-m", "kctss_jax", "plan", "--scenario",
+                        str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, check=False)
+  assert bad.returncode == 1 and "kctss plan: error:" in bad.stderr
