@@ -39,9 +39,11 @@ import weakref
 
 import jax
 from jax import export as jax_export
+from jax._src import core as _jax_core  # trace_state_clean: no public equivalent
 from jax.experimental import serialize_executable
 
 from kctss_jax import durable
+from kctss_jax import mappings
 
 FOLDER = "programs"
 _OFF = ("0", "off", "false", "no")
@@ -165,6 +167,8 @@ class StoredFunction:
     _ALL.add(self)
 
   def __call__(self, *args, **kwargs):
+    if mappings.pending() and _outside_traces():
+      mappings.relieve_if_pending()
     place = folder()
     if place is None:
       return self._jitted(*args, **kwargs)
@@ -245,6 +249,15 @@ def forget() -> None:
   for stored in list(_ALL):
     with stored._lock:  # pylint: disable=protected-access
       stored._runners.clear()  # pylint: disable=protected-access
+
+
+mappings.on_relieve(forget)
+
+
+def _outside_traces() -> bool:
+  """True when no trace (a caller's jit, vmap, grad) is in progress."""
+  clean = getattr(_jax_core, "trace_state_clean", None)
+  return clean() if clean is not None else False
 
 
 def _read(path: str) -> bytes | None:
@@ -355,6 +368,7 @@ def _load_executable(path: str):
     _remove(path)
     return None
   _count("executables")
+  mappings.note_executable()
   return compiled
 
 
