@@ -29,6 +29,7 @@ import jax
 import numpy as np
 
 import common_args
+import compile_count
 import scopp_makespan
 from kctss_jax import data, minmax_stage, planner
 from kctss_jax.tracing import count_traces
@@ -81,7 +82,7 @@ def run(case: str, keys: int, repeats: int, travel=("neighbours",)) -> dict:
     config = PlannerConfig(routing=routing)
     if method is not None:
       minmax_stage.TRAVEL_METHOD = method
-    with count_traces() as traces:
+    with count_traces() as traces, compile_count.counting() as compiled:
       first, plan = _timed(batch, key, config)
     warm = [_timed(batch, key, config)[0] for _ in range(repeats)]
     makespan = np.asarray(plan.makespan_s)
@@ -90,7 +91,7 @@ def run(case: str, keys: int, repeats: int, travel=("neighbours",)) -> dict:
         makespan_s=makespan.round(2).tolist(), makespan_mean_s=float(makespan.mean()),
         waf_mean=float(np.asarray(plan.waf).mean()),
         waypoints=np.asarray(plan.waypoint_mask).sum(1).tolist(),
-        programs_traced=sum(traces.values()))
+        programs_traced=sum(traces.values()), first_call_compiled=compiled)
     print(name, json.dumps(out[name]), file=sys.stderr, flush=True)
   minmax_stage.TRAVEL_METHOD = travel[0]
   out["makespan_ratio_mean"] = float(np.mean(

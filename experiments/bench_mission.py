@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 import common_args
+import compile_count
 import kctss_jax
 from kctss_jax.types import MissionConfig, PlannerConfig, TSPConfig
 
@@ -70,8 +71,10 @@ def main():
     jax.block_until_ready(out)
     return time.perf_counter() - t0, out, stats._asdict()
 
-  first, result, _ = run()
-  print(f"  first call (with compilation): {first:.1f} s", flush=True)
+  with compile_count.counting() as compiled:
+    first, result, _ = run()
+  print(f"  first call (with compilation): {first:.1f} s, programs {compiled}",
+        flush=True)
   runs, stats = [], None
   for i in range(args.repeats):
     dt, result, stats = run()
@@ -93,6 +96,7 @@ def main():
                   p_detect=config.p_detect, p_false_alarm=config.p_false_alarm,
                   failure_timeout_s=config.failure_timeout_s),
       first_call_s=first, compile_s=first - run_s, run_s=run_s, runs_s=runs,
+      first_call_compiled=compiled,
       per_mission_s=run_s / args.batch,
       planner_calls=stats["planner_calls"],
       scenarios_planned=stats["scenarios_planned"],

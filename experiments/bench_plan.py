@@ -9,6 +9,9 @@ scenario in a Python loop on the first `--loop` scenarios (warm, same process).
   python experiments/bench_plan.py [--batch 256 --agents 50 --size 200]
       [--routing paper|minmax|both]
 
+The first call's programs (compiled by XLA, read from the compilation cache,
+stored programs traced or loaded) are counted in ``first_call_compiled``.
+
 ``--routing both`` runs the whole benchmark for ``PlannerConfig(routing=
 "paper")`` and then ``"minmax"`` in the same process, on the same scenarios,
 and reports the ratio of their warm run times and makespans.
@@ -27,6 +30,7 @@ import jax
 import numpy as np
 
 import common_args
+import compile_count
 import kctss_jax
 from kctss_jax import planner, stages
 from kctss_jax.tracing import count_traces
@@ -77,7 +81,7 @@ def bench(args, scenarios, batch, config, workers):
   """Compile, warm runs, stage split and the `plan` loop of one config."""
   key = jax.random.key(args.seed)
   plan_batch = functools.partial(kctss_jax.plan_batch, tsp_workers=workers)
-  with count_traces() as traces:
+  with count_traces() as traces, compile_count.counting() as compiled:
     first, plan = timed(plan_batch, batch, key, config)
   runs = []
   for i in range(args.repeats):
@@ -101,7 +105,7 @@ def bench(args, scenarios, batch, config, workers):
       run_s=run, runs_s=runs, per_scenario_s=run / args.batch,
       loop_per_scenario_s=loop_per if loop_n else None,
       speedup_vs_loop=loop_per / (run / args.batch) if loop_n else None,
-      stage_s=split, traces=dict(traces),
+      stage_s=split, traces=dict(traces), first_call_compiled=compiled,
       waypoints_mean=float(np.asarray(plan.waypoint_mask).sum(1).mean()),
       makespan_s_mean=float(np.mean(plan.makespan_s)),
       waf_mean=float(np.mean(plan.waf)))
@@ -117,7 +121,8 @@ def main():
   parser.add_argument("--tsp-threads", type=int, default=None,
                       help="threads running the TSP buckets (default: the planner's)")
   parser.add_argument("--routing", choices=("paper", "minmax", "both"),
-                      default="paper", help="PlannerConfig.routing")
+                      default=PlannerConfig().routing,
+                      help="PlannerConfig.routing (default: the planner's)")
   common_args.output(parser, "results/bench_plan.json")
   args = parser.parse_args()
 

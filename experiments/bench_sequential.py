@@ -521,6 +521,7 @@ def _block(tree):
 
 def run(args) -> dict:
   import jax
+  import compile_count
   import kctss_jax
   from kctss_jax.types import PlannerConfig
 
@@ -546,12 +547,15 @@ def run(args) -> dict:
 
   configs = {r: PlannerConfig(routing=r) for r in routings}
   compile_s = {r: [] for r in routings}
+  compiled = {r: [] for r in routings}
   plans = {r: [None] * len(groups) for r in routings}
   for r in routings:                          # first calls: compilation
     for gi, b in enumerate(batches):
       t0 = time.perf_counter()
-      plans[r][gi] = _block(kctss_jax.plan_batch(b, key, configs[r]))
+      with compile_count.counting() as counts:
+        plans[r][gi] = _block(kctss_jax.plan_batch(b, key, configs[r]))
       compile_s[r].append(time.perf_counter() - t0)
+      compiled[r].append(counts)
       print(f"[{r}] group {gi}: first call {compile_s[r][-1]:.1f} s", flush=True)
 
   warm = {r: [[] for _ in groups] for r in routings}
@@ -605,6 +609,7 @@ def run(args) -> dict:
       group_rows.append(dict(
           group=gi, scenarios=len(g), padded_shape=result["groups"][gi]["padded_shape"],
           compile_s=compile_s[r][gi] - w, first_call_s=compile_s[r][gi],
+          first_call_compiled=compiled[r][gi],
           warm_s=w, warm_per_scenario_s=w / len(g),
           reference_per_scenario_s=rs / len(g), speedup=rs / w,
           makespan_ratio_mean=float(np.mean(ratio)),
@@ -665,8 +670,9 @@ def main(argv=None):
                       help="warm calls (planner) and runs (reference) timed")
   parser.add_argument("--groups", type=int, default=2,
                       help="groups of similar map sides, one batched call each")
-  parser.add_argument("--routing", default="paper",
-                      help="comma-separated PlannerConfig.routing values")
+  parser.add_argument("--routing", default="minmax",
+                      help="comma-separated PlannerConfig.routing values "
+                           "(default: the planner's)")
   parser.add_argument("--lkh-runs", type=int, default=1,
                       help="LKH-3 runs per route of the reference")
   parser.add_argument("--out", default="results/bench_sequential.json")
