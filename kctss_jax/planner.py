@@ -159,7 +159,7 @@ def _columns(x: jax.Array, width: int, axis: int = 1) -> jax.Array:
   if x.shape[axis] == width:
     return x
   index = (slice(None),) * axis + (slice(0, width),)
-  return jax.device_put(np.asarray(x)[index])
+  return jax.device_put(np.asarray(x)[index], getattr(x, "sharding", None))
 
 
 def _check_eta(eta, b: int, num_agents: int):
