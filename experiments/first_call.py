@@ -6,26 +6,86 @@ it draws the `kctss` batch (``--batch`` random maps of ``--size`` cells,
 ``--agents`` agents, ``--obstacles`` rectangles, seed ``--seed``), calls
 `plan_batch` three times and reports wall and CPU seconds (user + system)
 of the import, of the first call and of the third. CPU seconds are the
-steadier figure on a shared machine.
+steadier figure on a shared machine. Each call's XLA compilations are
+counted (JAX's monitoring events): programs compiled, seconds tracing,
+lowering and compiling (summed over threads), compilation-cache hits;
+``--programs N`` lists the first call's N costliest programs by name (a
+stored program compiles as ``call``; ``KCTSS_PROGRAMS=0`` in the
+environment compiles each under its function's name).
 
   PYTHONPATH=. python experiments/first_call.py --cache-dir /tmp/kc --runs 3
-      [--routing paper|minmax] [--out results/first_call.json]
+      [--routing paper|minmax] [--programs 10] [--out results/first_call.json]
 """
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import resource
 import statistics
 import subprocess
 import sys
+import threading
 import time
 
 
 def _cpu() -> float:
   use = resource.getrusage(resource.RUSAGE_SELF)
   return use.ru_utime + use.ru_stime
+
+
+_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+           "/jax/core/compile/backend_compile_duration": "compile_s"}
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+
+
+class _Compiles:
+  """Seconds of tracing, lowering and XLA compilation per program name."""
+
+  def __init__(self, jax):
+    self.table = collections.defaultdict(collections.Counter)
+    self.hits = 0
+    self._lock = threading.Lock()   # the TSP buckets compile on threads
+    jax.monitoring.register_event_duration_secs_listener(self._duration)
+    jax.monitoring.register_event_listener(self._event)
+
+  def _duration(self, event, duration, **kwargs):
+    field = _EVENTS.get(event)
+    if field is None:
+      return
+    name = kwargs.get("fun_name", "?")
+    name = name[4:-1] if name.startswith("jit(") else name
+    with self._lock:
+      self.table[name][field] += duration
+      self.table[name]["compiles"] += field == "compile_s"
+
+  def _event(self, event, **_):
+    if event == _CACHE_HIT:
+      with self._lock:
+        self.hits += 1
+
+  def snapshot(self):
+    with self._lock:
+      return {k: collections.Counter(v) for k, v in self.table.items()}, self.hits
+
+  def since(self, before) -> dict:
+    """Totals since `snapshot()` and the programs by compile + trace seconds."""
+    table, hits = before
+    rows = {}
+    for name, now in self.table.items():
+      diff = now - table.get(name, collections.Counter())
+      if diff:
+        rows[name] = {k: round(v, 3) for k, v in diff.items()}
+    totals = collections.Counter()
+    for row in rows.values():
+      totals.update(row)
+    top = sorted(rows.items(), key=lambda kv: -sum(
+        kv[1].get(k, 0) for k in _EVENTS.values()))
+    return dict(compiles=int(totals["compiles"]),
+                **{k: round(totals[k], 2) for k in _EVENTS.values()},
+                cache_hits=self.hits - hits, programs=top)
 
 
 def child(args) -> dict:
@@ -42,17 +102,24 @@ def child(args) -> dict:
       rng, height=args.size, width=args.size, num_agents=args.agents,
       num_obstacles=args.obstacles) for _ in range(args.batch)])
   config = PlannerConfig(routing=args.routing)
-  calls = []
+  compiles = _Compiles(jax)
+  calls, compiled = [], []
   for _ in range(3):
+    before = compiles.snapshot()
     w, c = time.perf_counter(), _cpu()
     jax.block_until_ready(planner.plan_batch(batch, jax.random.key(args.seed), config))
     calls.append((time.perf_counter() - w, _cpu() - c))
+    compiled.append(compiles.since(before))
+  compiled[0]["programs"] = compiled[0]["programs"][:args.programs]
+  for entry in compiled[1:]:
+    entry.pop("programs")
   return dict(import_wall_s=w1 - w0, import_cpu_s=c1 - c0,
               first_wall_s=calls[0][0], first_cpu_s=calls[0][1],
               warm_wall_s=calls[2][0], warm_cpu_s=calls[2][1],
               first_over_warm_wall=calls[0][0] / calls[2][0],
               first_over_warm_cpu=calls[0][1] / calls[2][1],
-              load=os.getloadavg()[0], programs=programs.counts())
+              load=os.getloadavg()[0], programs=programs.counts(),
+              first_compiles=compiled[0], warm_compiles=compiled[2])
 
 
 def main():
@@ -67,6 +134,8 @@ def main():
   parser.add_argument("--obstacles", type=int, default=6)
   parser.add_argument("--seed", type=int, default=0)
   parser.add_argument("--routing", choices=("paper", "minmax"), default="paper")
+  parser.add_argument("--programs", type=int, default=0,
+                      help="list the first call's N costliest programs")
   parser.add_argument("--out", default=None, help="JSON file written")
   parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
   args = parser.parse_args()
@@ -80,11 +149,18 @@ def main():
                          env=env, check=True, capture_output=True, text=True)
     row = json.loads(out.stdout.strip().splitlines()[-1])
     rows.append(row)
+    first = row["first_compiles"]
     print(f"run {i + 1}: first {row['first_wall_s']:.2f} s wall "
           f"{row['first_cpu_s']:.2f} s cpu, warm {row['warm_wall_s']:.2f} s wall "
           f"{row['warm_cpu_s']:.2f} s cpu, first/warm cpu "
           f"{row['first_over_warm_cpu']:.2f}, load {row['load']:.1f}, "
-          f"{row['programs']}", flush=True)
+          f"{row['programs']}; first call: {first['compiles']} compiled "
+          f"(trace {first['trace_s']:.1f} s, lower {first['lower_s']:.1f} s, "
+          f"XLA {first['compile_s']:.1f} s), {first['cache_hits']} cache hits; "
+          f"warm call: {row['warm_compiles']['compiles']} compiled", flush=True)
+    for name, cost in first["programs"]:
+      print(f"  {cost.get('compile_s', 0):7.2f} s XLA {cost.get('trace_s', 0):6.2f} s trace "
+            f"{cost.get('lower_s', 0):6.2f} s lower x{int(cost.get('compiles', 0))}  {name}")
   warm_runs = rows[1:] or rows
   summary = dict(
       args=vars(args), runs=rows,

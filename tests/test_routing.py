@@ -226,3 +226,42 @@ def test_masked_agent_never_takes_a_point_even_at_distance_zero():
   check_routes(out, 0, np.ones(10, bool), agent_mask[0],
                travel_matrix(pts, np.where(agent_mask[..., None], starts, 0.0))[0],
                speed[0], "path")
+
+
+def test_reuse_takes_a_capacity_held_one_rung_up():
+  from kctss_jax.routing import team as team_lib
+  config = _config()
+  # Rungs 63, 95, 127, 191 (`buckets.pow2_quarters` minus the start).
+  assert team_lib._reuse(95, [127], config, 384) == 127
+  assert team_lib._reuse(95, [191, 127], config, 384) == 127
+  assert team_lib._reuse(63, [127], config, 384) == 63    # two rungs up
+  assert team_lib._reuse(127, [95], config, 384) == 127   # held is shorter
+  assert team_lib._reuse(95, [], config, 384) == 95
+  assert team_lib._reuse(100, [127], config, 100) == 100  # at the width
+
+
+def test_rounds_at_a_held_capacity_give_the_routes_of_their_own(monkeypatch):
+  # The rounds that order at a capacity held from an earlier round return
+  # the routes they get at their own capacity, bit for bit.
+  from kctss_jax.routing import team as team_lib
+  rng = np.random.default_rng(11)
+  pts, starts, speed = team(rng, 2, 40, 3)
+  speed[:, 0] = 2.0                       # an unbalanced k-means start
+  config = _config(rounds=3, team=False)
+  caps = []
+  order = team_lib._order
+
+  def spy(*args):   # (dist, routes, keys, rnd, best, best_len, speed,
+    caps.append((team_lib._capacity(args[1], config), args[9]))  # ..., cap,
+    return order(*args)                                          # full)
+
+  monkeypatch.setattr(team_lib, "_order", spy)
+  held = routing.solve_with_start(pts, starts, speed, jax.random.key(5),
+                                  config=config)
+  assert any(own < cap for own, cap in caps), caps
+  monkeypatch.setattr(team_lib, "_reuse", lambda cap, *_: cap)
+  own = routing.solve_with_start(pts, starts, speed, jax.random.key(5),
+                                 config=config)
+  for got, want in zip(held, own):
+    for a, b in zip(got, want):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

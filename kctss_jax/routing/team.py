@@ -198,11 +198,17 @@ def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
     ready: static; the caller promises ``travel_m`` is 0 on every masked
       row and column already (`solve_arrays`' ``travel_ready``).
 
+  Masked points, starts and speeds are set to 0, 0 and 1 first: they may
+  hold anything (NaN included) and never enter a cost or a seed.
+
   Returns:
     inst: (pts, st, sp, pm, am, dist, porder, aorder), batched; nbr (B, N, M);
     routes (B, S, K, N) int32 k-means starts in compact indices.
   """
   k = starts_xy.shape[1]
+  points_xy = jnp.where(point_mask[..., None], points_xy, 0.0)
+  starts_xy = jnp.where(agent_mask[..., None], starts_xy, 0.0)
+  speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
   travel_axis = None if travel_m is None else 0
   inst = jax.vmap(functools.partial(_prepare_one, k=k, compact=compact,
                                     ready=ready),
@@ -265,19 +271,27 @@ def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config,
 
 
 @functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
-def _order(dist, routes, keys, rnd, config, cap: int, full: bool):
-  """Every route of every restart re-ordered: (B, S, K, N), (B, S, K).
+def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
+           cap: int, full: bool):
+  """Every route of every restart re-ordered, then the best so far kept.
 
   Mapped over the restarts with the (B, V, V) travel shared by all of them
-  (no per-restart copy of it).
+  (no per-restart copy of it). The re-ordered routes replace ``best``
+  where their (makespan, total time) is smaller (`_keep`); ``best_len``
+  all +inf keeps every re-ordered team (round 0, where nothing is best yet).
+
+  Returns:
+    (routes (B, S, K, N), lengths (B, S, K)) re-ordered, and the best so
+    far in the same form.
   """
   _, s, k, _ = routes.shape
   reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full)
-  return jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
+  ordered, length = jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
       routes, _keys(keys, s, k, rnd))
+  return (ordered, length) + _keep(ordered, length, best, best_len, speed,
+                                   amask)
 
 
-@programs.stored_jit
 def _keep(moved, moved_len, best, best_len, speed, amask):
   """The best routes so far of every restart (smaller makespan, then total)."""
   score = jax.vmap(jax.vmap(_score, in_axes=(0, None, None)))
@@ -297,21 +311,46 @@ def _capacity(routes, config) -> int:
   `order.MAX_ROUTE` points (or ``config.tsp_capacity``) keep the order the
   moves gave them.
   """
-  longest = int(jnp.max(jnp.sum(routes >= 0, axis=-1)))
+  longest = int(np.max(np.sum(np.asarray(routes) >= 0, axis=-1)))
+  return _rung(longest + 1, config, routes.shape[-1])
+
+
+def _rung(nodes: int, config, width: int) -> int:
+  """`_capacity` of routes whose longest has ``nodes`` nodes, the start
+  included (host ints)."""
   limit = order.MAX_ROUTE if config.tsp_capacity is None else min(
       config.tsp_capacity, order.MAX_ROUTE)
-  rung = buckets.pow2_quarters(longest + 1) - 1
-  return max(1, min(rung, limit, routes.shape[-1]))
+  rung = buckets.pow2_quarters(nodes) - 1
+  return max(1, min(rung, limit, width))
 
 
-def _teams(inst, nbr, routes, keys, config, symmetric: bool = False):
+def _reuse(cap: int, held, config, width: int) -> int:
+  """The capacity a round orders at: the smallest of ``held`` (capacities
+  this call ordered at already) from ``cap`` (`_capacity` of the round's
+  routes) up to the next rung above it, else ``cap``.
+
+  A route that fits ``cap`` fits the larger capacity and is ordered the
+  same way there (`_capacity`), so the routes are those of ``cap``; the
+  rounds of a call share one compiled program where their longest routes
+  are a rung apart (the k-means start is often a rung longer than the
+  routes after the moves), for a little more padding in those rounds.
+  """
+  above = _rung(cap + 2, config, width)
+  fits = [h for h in held if cap <= h <= above]
+  return min(fits) if fits else cap
+
+
+def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
+           symmetric: bool = False):
   """All restarts of a batch of compacted instances; the best of each.
 
   Round 0 orders the start (`tsp.improve` from the k-means order, or
   `tsp.solve` with ``config.ga_start``); rounds 1.. move points between
   routes and perturb the team (`_search`), then improve every route's order
   with `tsp.improve`. Each round's
-  route capacity follows the longest route (`_capacity`). In instances of
+  route capacity follows the longest route (`_capacity`; a capacity this
+  call ordered at already is taken where it is the next rung up, `_reuse`).
+  In instances of
   at most ``config.ga_finish`` valid points the best restart's routes are
   then ordered again by `tsp.solve` (the memetic GA; routes up to
   `order.MAX_GA_ROUTE` points), each new order kept only where shorter.
@@ -320,34 +359,40 @@ def _teams(inst, nbr, routes, keys, config, symmetric: bool = False):
   and perturbations then read its columns as rows; the same routes).
 
   Returns:
-    (routes (B, K, N) int32 in compact indices, lengths (B, K) float32) of
-    the best result and of the best start over the restarts.
+    (routes, start): `Routes` of the best result and of the best start over
+    the restarts, in the caller's indices (`_finish`).
   """
-  _, _, speed, pmask, amask, dist = inst[:6]
+  _, _, speed, pmask, amask, dist, porder, aorder = inst
   s = config.restarts
-  ordered, length = _order(dist, routes, keys, 0, config,
-                           _capacity(routes, config), config.ga_start)
-  best, best_len = ordered, length
-  start, start_len = ordered, length
-  moved = ordered
+  width = routes.shape[-1]
+  cap = _capacity(routes, config)
+  held = [] if config.ga_start else [cap]
+  # Nothing is best yet: lengths of +inf keep every ordered team.
+  none = np.full(routes.shape[:-1], np.inf, np.float32)
+  start, start_len, best, best_len = _order(
+      dist, routes, keys, 0, routes, none, speed, amask, config, cap,
+      config.ga_start)
+  moved = start
   for rnd in range(1, config.rounds + 1):
     moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
                   symmetric, dist.shape[-1] >= SEQUENTIAL_NODES)
-    moved, moved_len = _order(dist, moved, keys, rnd, config,
-                              _capacity(moved, config), False)
-    best, best_len = _keep(moved, moved_len, best, best_len, speed, amask)
-  best, start = _pick(best, best_len, start, start_len, speed, amask, s)
+    cap = _reuse(_capacity(moved, config), held, config, width)
+    held.append(cap)
+    moved, _, best, best_len = _order(dist, moved, keys, rnd, best, best_len,
+                                      speed, amask, config, cap, False)
   # Skipped where no instance of the batch is small enough: each instance's
   # result is the same either way.
-  small = (jnp.sum(pmask, axis=-1) <= config.ga_finish if config.ga_finish > 0
-           else None)
-  if small is not None and bool(jnp.any(small)):
-    routes, length = best
-    # Sized by the small instances' routes alone.
-    head = jnp.where(small[:, None, None], routes, -1)
-    cap = min(_capacity(head[:, None], config), order.MAX_GA_ROUTE)
-    best = _finish_order(dist, routes, length, small, keys, config, cap)
-  return best, start
+  small = np.sum(np.asarray(pmask), axis=-1) <= config.ga_finish
+  if config.ga_finish <= 0 or not small.any():
+    return _pick_finish(best, best_len, start, start_len, speed, amask,
+                        porder, aorder, speed_mps, agent_mask, s)
+  best, start = _pick(best, best_len, start, start_len, speed, amask, s)
+  routes, length = best
+  # Sized by the small instances' routes alone.
+  head = np.where(small[:, None, None], np.asarray(routes), -1)
+  cap = min(_capacity(head[:, None], config), order.MAX_GA_ROUTE)
+  best = _finish_order(dist, routes, length, small, keys, config, cap)
+  return _finish(best, start, porder, aorder, speed_mps, agent_mask)
 
 
 @functools.partial(programs.stored_jit, static_argnames=("config", "cap"))
@@ -364,8 +409,8 @@ def _finish_order(dist, routes, length, small, keys, config, cap: int):
           jnp.where(small[:, None], new, length))
 
 
-@functools.partial(programs.stored_jit, static_argnames="s")
-def _pick(best, best_len, start, start_len, speed, amask, s: int):
+def _pick_body(best, best_len, start, start_len, speed, amask, s: int):
+  """The best restart of the result and of the start, per instance."""
   score = jax.vmap(jax.vmap(_score, in_axes=(0, None, None)))
 
   def pick(routes, length):
@@ -380,6 +425,9 @@ def _pick(best, best_len, start, start_len, speed, amask, s: int):
   return pick(best, best_len), pick(start, start_len)
 
 
+_pick = functools.partial(programs.stored_jit, static_argnames="s")(_pick_body)
+
+
 def _expand(routes, length, porder, aorder, k, n):
   """Compact routes and lengths back to the caller's indices."""
   inv_a = jnp.zeros((k,), jnp.int32).at[aorder].set(jnp.arange(k, dtype=jnp.int32))
@@ -388,10 +436,10 @@ def _expand(routes, length, porder, aorder, k, n):
   return routes, length[inv_a]
 
 
-@programs.stored_jit
-def _finish(best, start, porder, aorder, speed_mps, agent_mask):
+def _finish_body(best, start, porder, aorder, speed_mps, agent_mask):
   """Both results in the caller's indices, as `Routes`."""
   k, n = best[0].shape[1], porder.shape[1]
+  speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
 
   def finish(routes, length, porder, aorder, speed, amask):
     routes, length = _expand(routes, length, porder, aorder, k, n)
@@ -409,10 +457,23 @@ def _finish(best, start, porder, aorder, speed_mps, agent_mask):
           finish(*start, porder, aorder, speed_mps, agent_mask))
 
 
+_finish = programs.stored_jit(_finish_body)
+
+
+@functools.partial(programs.stored_jit, static_argnames="s")
+def _pick_finish(best, best_len, start, start_len, speed, amask, porder,
+                 aorder, speed_mps, agent_mask, s: int):
+  """`_pick`, then `_finish`, in one program."""
+  best, start = _pick_body(best, best_len, start, start_len, speed, amask, s)
+  return _finish_body(best, start, porder, aorder, speed_mps, agent_mask)
+
+
 def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
          travel_m, config, travel_ready: bool = False):
   """The whole search on checked arrays; a few host reads between rounds.
 
+  Masked points, starts and speeds may hold anything (`_begin` sets them
+  to 0, 0 and 1 before they enter a cost or a seed).
   ``travel_ready``: the caller promises ``travel_m`` is exactly symmetric
   and 0 on masked rows and columns (`solve_arrays`).
   """
@@ -422,10 +483,8 @@ def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
                              point_mask, agent_mask, travel_m, config,
                              compact, ready)
   # Straight-line travel is symmetric bit for bit ((a - b)^2 = (b - a)^2).
-  best, start = _teams(inst, nbr, routes, keys, config,
-                       travel_m is None or ready)
-  porder, aorder = inst[6], inst[7]
-  return _finish(best, start, porder, aorder, speed_mps, agent_mask)
+  return _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
+                travel_m is None or ready)
 
 
 def solve_with_start(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
@@ -445,14 +504,12 @@ def solve_with_start(points_xy, starts_xy, speed_mps, key, *, point_mask=None,
   speed_mps = jnp.asarray(speed_mps, jnp.float32)
   batch, n, _ = points_xy.shape
   k = starts_xy.shape[1]
-  point_mask = (jnp.ones((batch, n), bool) if point_mask is None
-                else jnp.asarray(point_mask, bool))
-  agent_mask = (jnp.ones((batch, k), bool) if agent_mask is None
-                else jnp.asarray(agent_mask, bool))
-  # Masked entries may hold anything (NaN included); they never enter a cost.
-  points_xy = jnp.where(point_mask[..., None], points_xy, 0.0)
-  starts_xy = jnp.where(agent_mask[..., None], starts_xy, 0.0)
-  speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
+  point_mask = jnp.asarray(np.ones((batch, n), bool) if point_mask is None
+                           else point_mask, bool)
+  agent_mask = jnp.asarray(np.ones((batch, k), bool) if agent_mask is None
+                           else agent_mask, bool)
+  # Masked entries may hold anything (NaN included); they never enter a cost
+  # (`_begin` sets them).
   if travel_m is not None:
     # Its masked rows and columns are set to 0 in `_begin`.
     travel_m = jnp.asarray(travel_m, jnp.float32)
@@ -533,10 +590,7 @@ def solve_arrays(points_xy, starts_xy, speed_mps, keys, point_mask,
   Returns:
     (routes, start): two `Routes`, as `solve_with_start`.
   """
-  # As `solve_with_start`: masked entries never enter a cost or a seed.
-  points_xy = jnp.where(point_mask[..., None], points_xy, 0.0)
-  starts_xy = jnp.where(agent_mask[..., None], starts_xy, 0.0)
-  speed_mps = jnp.where(agent_mask, speed_mps, 1.0)
-  # The travel's masked rows and columns are set to 0 in `_begin`.
+  # As `solve_with_start`: masked entries never enter a cost or a seed
+  # (`_begin` sets them). The travel's masked rows and columns are set to 0 in `_begin`.
   return _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
               travel_m, config, travel_ready)
