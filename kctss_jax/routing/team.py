@@ -312,32 +312,10 @@ def _capacity(routes, config) -> int:
   moves gave them.
   """
   longest = int(np.max(np.sum(np.asarray(routes) >= 0, axis=-1)))
-  return _rung(longest + 1, config, routes.shape[-1])
-
-
-def _rung(nodes: int, config, width: int) -> int:
-  """`_capacity` of routes whose longest has ``nodes`` nodes, the start
-  included (host ints)."""
   limit = order.MAX_ROUTE if config.tsp_capacity is None else min(
       config.tsp_capacity, order.MAX_ROUTE)
-  rung = buckets.pow2_quarters(nodes) - 1
-  return max(1, min(rung, limit, width))
-
-
-def _reuse(cap: int, held, config, width: int) -> int:
-  """The capacity a round orders at: the smallest of ``held`` (capacities
-  this call ordered at already) from ``cap`` (`_capacity` of the round's
-  routes) up to the next rung above it, else ``cap``.
-
-  A route that fits ``cap`` fits the larger capacity and is ordered the
-  same way there (`_capacity`), so the routes are those of ``cap``; the
-  rounds of a call share one compiled program where their longest routes
-  are a rung apart (the k-means start is often a rung longer than the
-  routes after the moves), for a little more padding in those rounds.
-  """
-  above = _rung(cap + 2, config, width)
-  fits = [h for h in held if cap <= h <= above]
-  return min(fits) if fits else cap
+  rung = buckets.pow2_quarters(longest + 1) - 1
+  return max(1, min(rung, limit, routes.shape[-1]))
 
 
 def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
@@ -348,9 +326,7 @@ def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
   `tsp.solve` with ``config.ga_start``); rounds 1.. move points between
   routes and perturb the team (`_search`), then improve every route's order
   with `tsp.improve`. Each round's
-  route capacity follows the longest route (`_capacity`; a capacity this
-  call ordered at already is taken where it is the next rung up, `_reuse`).
-  In instances of
+  route capacity follows the longest route (`_capacity`). In instances of
   at most ``config.ga_finish`` valid points the best restart's routes are
   then ordered again by `tsp.solve` (the memetic GA; routes up to
   `order.MAX_GA_ROUTE` points), each new order kept only where shorter.
@@ -364,22 +340,18 @@ def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
   """
   _, _, speed, pmask, amask, dist, porder, aorder = inst
   s = config.restarts
-  width = routes.shape[-1]
-  cap = _capacity(routes, config)
-  held = [] if config.ga_start else [cap]
   # Nothing is best yet: lengths of +inf keep every ordered team.
   none = np.full(routes.shape[:-1], np.inf, np.float32)
   start, start_len, best, best_len = _order(
-      dist, routes, keys, 0, routes, none, speed, amask, config, cap,
-      config.ga_start)
+      dist, routes, keys, 0, routes, none, speed, amask, config,
+      _capacity(routes, config), config.ga_start)
   moved = start
   for rnd in range(1, config.rounds + 1):
     moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
                   symmetric, dist.shape[-1] >= SEQUENTIAL_NODES)
-    cap = _reuse(_capacity(moved, config), held, config, width)
-    held.append(cap)
     moved, _, best, best_len = _order(dist, moved, keys, rnd, best, best_len,
-                                      speed, amask, config, cap, False)
+                                      speed, amask, config,
+                                      _capacity(moved, config), False)
   # Skipped where no instance of the batch is small enough: each instance's
   # result is the same either way.
   small = np.sum(np.asarray(pmask), axis=-1) <= config.ga_finish
