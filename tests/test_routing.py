@@ -226,4 +226,3 @@ def test_masked_agent_never_takes_a_point_even_at_distance_zero():
   check_routes(out, 0, np.ones(10, bool), agent_mask[0],
                travel_matrix(pts, np.where(agent_mask[..., None], starts, 0.0))[0],
                speed[0], "path")
-

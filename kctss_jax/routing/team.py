@@ -563,6 +563,6 @@ def solve_arrays(points_xy, starts_xy, speed_mps, keys, point_mask,
     (routes, start): two `Routes`, as `solve_with_start`.
   """
   # As `solve_with_start`: masked entries never enter a cost or a seed
-  # (`_begin` sets them). The travel's masked rows and columns are set to 0 in `_begin`.
+  # (`_begin` sets them, and the travel's masked rows and columns).
   return _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
               travel_m, config, travel_ready)
