@@ -23,11 +23,11 @@ import jax
 from kctss_jax import programs
 
 _OFF = ("0", "off", "false", "no")
-# Entries are kept for every program, however short its compilation: the
-# small programs of eager `jnp` operations between the stages take 10-300 ms
-# each to compile on a loaded 2-core machine and 5-10 ms to read back, and a
-# warm process meets some twenty of them in its first planning call.
-_MIN_COMPILE_S = 0.0
+# Entries are kept for programs that took at least this long to compile (s).
+# Every write costs a scan of the whole folder (JAX's size limit: a stat and
+# an access-time read per entry, 0.64 s at 8918 entries), so the small
+# programs of eager `jnp` operations are cheaper to compile again than to keep.
+_MIN_COMPILE_S = 0.2
 # The cache folder is trimmed (least recently used first) beyond this size.
 _MAX_BYTES = 4 * 2**30
 

@@ -12,6 +12,7 @@ os.environ.setdefault("KCTSS_PROGRAMS", "0")
 import numpy as np
 import pytest
 
+from kctss_jax import mappings
 from kctss_jax.tracing import count_traces  # noqa: F401  (for the tests)
 
 
@@ -75,31 +76,18 @@ def rng():
 # (hypothesis draws new shapes), and past the kernel's per-process mapping
 # limit (`vm.max_map_count`, 65530 by default) XLA can no longer load code: a
 # compilation-cache read fails, and the worker crashes (a segmentation
-# fault) while raising that error.
-# After a module whose worker holds more than `MAPPINGS_BEFORE_CLEARING`
-# mappings, JAX's caches are cleared (later calls load from the compilation
-# cache again). `KCTSS_TEST_MAPPINGS_LOG=FILE` appends each module's count.
-MAPPINGS_BEFORE_CLEARING = 30000
-
-
-def _mappings() -> int:
-  """The process's memory mappings (0 where /proc is not there)."""
-  try:
-    with open("/proc/self/maps", "rb") as f:
-      return sum(1 for _ in f)
-  except OSError:
-    return 0
+# fault) while raising that error. After each module, a worker holding more
+# than half the limit drops its compiled programs (`mappings.relieve`; later
+# calls load from the compilation cache again): most suite code compiles
+# through `jax.jit`, outside the stored programs' own check.
+# `KCTSS_TEST_MAPPINGS_LOG=FILE` appends each module's count.
 
 
 @pytest.fixture(autouse=True, scope="module")
 def _bounded_mappings():
   yield
-  count = _mappings()
   if os.environ.get("KCTSS_TEST_MAPPINGS_LOG"):
     with open(os.environ["KCTSS_TEST_MAPPINGS_LOG"], "a") as f:
-      f.write(f"{os.getpid()} {count} {os.environ.get('PYTEST_CURRENT_TEST', '')}\n")
-  if count > MAPPINGS_BEFORE_CLEARING:
-    import gc  # pylint: disable=g-import-not-at-top
-    import jax  # pylint: disable=g-import-not-at-top
-    jax.clear_caches()
-    gc.collect()
+      f.write(f"{os.getpid()} {mappings.count()} "
+              f"{os.environ.get('PYTEST_CURRENT_TEST', '')}\n")
+  mappings.relieve()
