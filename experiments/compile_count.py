@@ -8,9 +8,13 @@ disk), so a benchmark can say how many programs its first call compiled:
   with compile_count.counting() as compiled:
     first_call()
   result["compiled"] = compiled   # dict, filled when the block ends
+
+`snapshot` and `since` give the same per program (seconds tracing, lowering
+and compiling), for `first_call.py --programs N`.
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import threading
 
@@ -18,10 +22,16 @@ import jax
 
 from kctss_jax import programs
 
-_REQUEST = "/jax/core/compile/backend_compile_duration"   # every compilation
-_CACHE_HIT = "/jax/compilation_cache/cache_hits"          # answered from disk
+# JAX's monitoring events: seconds tracing, lowering and compiling (every
+# compilation request, answered from disk or not) per program, and the
+# requests the persistent compilation cache answered.
+_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+           "/jax/core/compile/backend_compile_duration": "compile_s"}
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
 _totals = {"requests": 0, "cache_hits": 0}
-_lock = threading.Lock()
+_by_name = collections.defaultdict(collections.Counter)   # name -> seconds, compiles
+_lock = threading.Lock()   # the TSP buckets compile on threads
 
 
 def _on_event(event: str, **_) -> None:
@@ -30,14 +40,53 @@ def _on_event(event: str, **_) -> None:
       _totals["cache_hits"] += 1
 
 
-def _on_duration(event: str, _duration: float, **_) -> None:
-  if event == _REQUEST:
-    with _lock:
+def _on_duration(event: str, duration: float, **kwargs) -> None:
+  field = _EVENTS.get(event)
+  if field is None:
+    return
+  name = kwargs.get("fun_name", "?")
+  name = name[4:-1] if name.startswith("jit(") else name
+  with _lock:
+    _by_name[name][field] += duration
+    if field == "compile_s":
+      _by_name[name]["compiles"] += 1
       _totals["requests"] += 1
 
 
 jax.monitoring.register_event_listener(_on_event)
 jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+def snapshot():
+  """The per-program seconds and the cache hits so far (for `since`)."""
+  with _lock:
+    return ({k: collections.Counter(v) for k, v in _by_name.items()},
+            _totals["cache_hits"])
+
+
+def since(before) -> dict:
+  """Compilations since `snapshot()`: totals, and the programs by cost.
+
+  Returns:
+    ``compiles`` (requests), ``trace_s``, ``lower_s``, ``compile_s``
+    (summed over threads), ``cache_hits``, and ``programs``: (name, its
+    row) pairs, costliest (compile + trace + lower seconds) first.
+  """
+  table, hits = before
+  now, hits_now = snapshot()
+  rows = {}
+  for name, counts in now.items():
+    diff = counts - table.get(name, collections.Counter())
+    if diff:
+      rows[name] = {k: round(v, 3) for k, v in diff.items()}
+  totals = collections.Counter()
+  for row in rows.values():
+    totals.update(row)
+  top = sorted(rows.items(), key=lambda kv: -sum(
+      kv[1].get(k, 0) for k in _EVENTS.values()))
+  return dict(compiles=int(totals["compiles"]),
+              **{k: round(totals[k], 2) for k in _EVENTS.values()},
+              cache_hits=hits_now - hits, programs=top)
 
 
 def totals() -> dict:

@@ -7,7 +7,7 @@ it draws the `kctss` batch (``--batch`` random maps of ``--size`` cells,
 `plan_batch` three times and reports wall and CPU seconds (user + system)
 of the import, of the first call and of the third. CPU seconds are the
 steadier figure on a shared machine. Each call's XLA compilations are
-counted (JAX's monitoring events): programs compiled, seconds tracing,
+counted (`compile_count.py`: JAX's monitoring events): programs compiled, seconds tracing,
 lowering and compiling (summed over threads), compilation-cache hits;
 ``--programs N`` lists the first call's N costliest programs by name (a
 stored program compiles as ``call``; ``KCTSS_PROGRAMS=0`` in the
@@ -19,73 +19,18 @@ environment compiles each under its function's name).
 from __future__ import annotations
 
 import argparse
-import collections
 import json
 import os
 import resource
 import statistics
 import subprocess
 import sys
-import threading
 import time
 
 
 def _cpu() -> float:
   use = resource.getrusage(resource.RUSAGE_SELF)
   return use.ru_utime + use.ru_stime
-
-
-_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
-           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
-           "/jax/core/compile/backend_compile_duration": "compile_s"}
-_CACHE_HIT = "/jax/compilation_cache/cache_hits"
-
-
-class _Compiles:
-  """Seconds of tracing, lowering and XLA compilation per program name."""
-
-  def __init__(self, jax):
-    self.table = collections.defaultdict(collections.Counter)
-    self.hits = 0
-    self._lock = threading.Lock()   # the TSP buckets compile on threads
-    jax.monitoring.register_event_duration_secs_listener(self._duration)
-    jax.monitoring.register_event_listener(self._event)
-
-  def _duration(self, event, duration, **kwargs):
-    field = _EVENTS.get(event)
-    if field is None:
-      return
-    name = kwargs.get("fun_name", "?")
-    name = name[4:-1] if name.startswith("jit(") else name
-    with self._lock:
-      self.table[name][field] += duration
-      self.table[name]["compiles"] += field == "compile_s"
-
-  def _event(self, event, **_):
-    if event == _CACHE_HIT:
-      with self._lock:
-        self.hits += 1
-
-  def snapshot(self):
-    with self._lock:
-      return {k: collections.Counter(v) for k, v in self.table.items()}, self.hits
-
-  def since(self, before) -> dict:
-    """Totals since `snapshot()` and the programs by compile + trace seconds."""
-    table, hits = before
-    rows = {}
-    for name, now in self.table.items():
-      diff = now - table.get(name, collections.Counter())
-      if diff:
-        rows[name] = {k: round(v, 3) for k, v in diff.items()}
-    totals = collections.Counter()
-    for row in rows.values():
-      totals.update(row)
-    top = sorted(rows.items(), key=lambda kv: -sum(
-        kv[1].get(k, 0) for k in _EVENTS.values()))
-    return dict(compiles=int(totals["compiles"]),
-                **{k: round(totals[k], 2) for k in _EVENTS.values()},
-                cache_hits=self.hits - hits, programs=top)
 
 
 def child(args) -> dict:
@@ -97,20 +42,20 @@ def child(args) -> dict:
   from kctss_jax import scenario as scenario_lib  # pylint: disable=g-import-not-at-top
   from kctss_jax.types import PlannerConfig  # pylint: disable=g-import-not-at-top
   w1, c1 = time.perf_counter(), _cpu()
+  import compile_count  # pylint: disable=g-import-not-at-top
   rng = np.random.default_rng(args.seed)
   batch = scenario_lib.stack([scenario_lib.random_scenario(
       rng, height=args.size, width=args.size, num_agents=args.agents,
       num_obstacles=args.obstacles) for _ in range(args.batch)])
   config = PlannerConfig() if args.routing is None else PlannerConfig(
       routing=args.routing)
-  compiles = _Compiles(jax)
   calls, compiled = [], []
   for _ in range(3):
-    before = compiles.snapshot()
+    before = compile_count.snapshot()
     w, c = time.perf_counter(), _cpu()
     jax.block_until_ready(planner.plan_batch(batch, jax.random.key(args.seed), config))
     calls.append((time.perf_counter() - w, _cpu() - c))
-    compiled.append(compiles.since(before))
+    compiled.append(compile_count.since(before))
   compiled[0]["programs"] = compiled[0]["programs"][:args.programs]
   for entry in compiled[1:]:
     entry.pop("programs")

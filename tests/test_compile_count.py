@@ -28,3 +28,18 @@ def test_a_new_program_counts_once_and_a_warm_call_not_at_all():
   with compile_count.counting() as other_shape:
     f(y).block_until_ready()
   assert other_shape["xla_compiled"] + other_shape["compilation_cache_hits"] == 1
+
+
+def test_since_lists_each_new_program_by_name():
+  x = jnp.arange(5.0)
+
+  def shifted_cumsum(v):
+    return jnp.cumsum(v) + 3.5
+
+  before = compile_count.snapshot()
+  jax.jit(shifted_cumsum)(x).block_until_ready()
+  out = compile_count.since(before)
+  names = dict(out["programs"])
+  assert names["shifted_cumsum"]["compiles"] == 1
+  assert out["compiles"] == sum(int(row.get("compiles", 0)) for row in names.values())
+  assert out["compile_s"] >= 0 and out["cache_hits"] >= 0
