@@ -12,9 +12,10 @@
 * `minmax_stage.travel` keeps the promise ``travel_ready`` relies on.
 * Large instances run their moves one instance at a time
   (`team.SEQUENTIAL_NODES`): the routes of the batch vmapped whole.
-* `team._order` orders routes of like length in groups, each at its own
-  capacity (`team._reorder_grouped`): the routes and lengths of one call of
-  `order.reorder` per restart at the full capacity.
+* `team._order_round` orders routes of like length in groups, each at its
+  own capacity by one program per rung (`team._reorder_grouped`): the
+  routes and lengths of one call of `order.reorder` per restart at the full
+  capacity.
 """
 import functools
 
@@ -304,17 +305,19 @@ def test_grouped_ordering_equals_one_call_at_the_full_capacity(
   sizes = np.asarray(jnp.sum(routes >= 0, axis=-1))
   config = routing.RoutingConfig(objective="path", tsp_capacity=limit)
   cap = team._capacity(routes, config)
-  rungs = team._group_rungs(cap)
+  monkeypatch.setattr(team, "ORDER_GROUP", group)
+  _, width, _ = team._groups(np.asarray(routes), cap)
   # Several rungs are used, and (with the limit) some routes do not fit.
-  assert len({int(np.searchsorted(rungs, z)) for z in sizes.ravel()}) >= 3
+  assert len(set(width.tolist())) >= 3
   if limit is not None:
     assert (sizes > cap).any()
-  keys = team._keys(jax.random.split(jax.random.key(1), b), s, k, 1)
+  inst_keys = jax.random.split(jax.random.key(1), b)
+  keys = team._keys(inst_keys, s, k, 1)
   dist = jnp.asarray(travel)
-  monkeypatch.setattr(team, "ORDER_GROUP", group)
-  grouped = jax.jit(lambda d, r, kk: team._reorder_grouped(d, r, kk, config,
-                                                           cap))
-  got = jax.device_get(grouped(dist, routes, keys))
+  none = np.full((b, s, k), np.inf, np.float32)
+  got = jax.device_get(team._order_round(
+      dist, routes, inst_keys, 1, routes, none, jnp.ones((b, k)),
+      jnp.ones((b, k), bool), config, False))
   whole = jax.jit(lambda d, r, kk: jax.vmap(
       lambda rr, kr: order.reorder(d, rr, kr, config, cap, False),
       in_axes=(1, 1), out_axes=(1, 1))(r, kk))

@@ -28,11 +28,12 @@ SEQUENTIAL_NODES = 512
 
 # Orderings of routes of at most GROUPED_UP_TO points (the call's capacity)
 # run on groups of ORDER_GROUP routes of like length (`_reorder_grouped`),
-# each at the smallest of GROUP_RUNGS that holds its longest route; longer
-# ones, and the GA start, order every route at the call's capacity.
+# each at the `_rung` (at least MIN_RUNG) that holds its longest route, one
+# program per rung; longer ones, and the GA start, order every route at the
+# call's capacity.
 GROUPED_UP_TO = 255
 ORDER_GROUP = 64
-GROUP_RUNGS = (15, 31, 63, 127)
+MIN_RUNG = 15
 
 
 def _compact(mask: jax.Array) -> jax.Array:
@@ -283,14 +284,12 @@ def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config,
 @functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
 def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
            cap: int, full: bool):
-  """Every route of every restart re-ordered, then the best so far kept.
+  """Every route of every restart re-ordered at ``cap``, then the best so far kept.
 
-  Routes of up to `GROUPED_UP_TO` points in groups of like length
-  (`_reorder_grouped`); otherwise (and for the GA start) mapped over the
-  restarts with the (B, V, V) travel shared by all of them (no per-restart
-  copy of it). The same routes either way. The re-ordered routes replace ``best``
-  where their (makespan, total time) is smaller (`_keep`); ``best_len``
-  all +inf keeps every re-ordered team (round 0, where nothing is best yet).
+  Mapped over the restarts with the (B, V, V) travel shared by all of them
+  (no per-restart copy of it). The re-ordered routes replace ``best`` where
+  their (makespan, total time) is smaller (`_keep`); ``best_len`` all +inf
+  keeps every re-ordered team (round 0, where nothing is best yet).
 
   Returns:
     (routes (B, S, K, N), lengths (B, S, K)) re-ordered, and the best so
@@ -298,96 +297,181 @@ def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
   """
   _, s, k, _ = routes.shape
   route_keys = _keys(keys, s, k, rnd)
-  if full or min(cap, routes.shape[-1]) > GROUPED_UP_TO:
-    reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full)
-    ordered, length = jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
-        routes, route_keys)
-  else:
-    ordered, length = _reorder_grouped(dist, routes, route_keys, config, cap)
+  reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full)
+  ordered, length = jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
+      routes, route_keys)
   return (ordered, length) + _keep(ordered, length, best, best_len, speed,
                                    amask)
 
 
-def _group_rungs(cap: int) -> tuple[int, ...]:
-  """Capacities of the length groups of `_reorder_grouped`, ending at ``cap``."""
-  return tuple(c for c in GROUP_RUNGS if c < cap) + (cap,)
+def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
+                 config, full: bool):
+  """`_order` of one round at the capacity of its longest route (`_capacity`).
+
+  Where that capacity is at most `GROUPED_UP_TO` and the start is not the
+  GA's, the routes are ordered in groups of like length instead
+  (`_reorder_grouped`, then `_order_done`): the same routes and lengths.
+
+  Returns:
+    As `_order`.
+  """
+  host = np.asarray(routes)
+  cap = _capacity(host, config)
+  if full or min(cap, routes.shape[-1]) > GROUPED_UP_TO:
+    return _order(dist, routes, keys, rnd, best, best_len, speed, amask,
+                  config, cap, full)
+  rank, moved, length = _reorder_grouped(dist, routes, config, cap, host)
+  return _order_done(dist, routes, rank, moved, length,
+                     _put_like(np.int32(cap), dist), best,
+                     _put_like(best_len, dist), speed, amask, config)
 
 
-def _reorder_grouped(dist, routes, keys, config, cap: int):
+def _put_like(x, like: jax.Array) -> jax.Array:
+  """``x`` on the device of ``like`` (committed as the stages' outputs are, so
+  host-made and computed inputs give a program the same compiled form)."""
+  sharding = getattr(like, "sharding", None)
+  if isinstance(sharding, jax.sharding.SingleDeviceSharding):
+    return jax.device_put(x, sharding)
+  return jax.device_put(x)
+
+
+def _rung(size: int) -> int:
+  """Width of the group ordering holding routes of ``size`` points: one less
+  than a power of two, at least `MIN_RUNG` (few rungs: each is a program)."""
+  return max(MIN_RUNG, buckets.pow2(size + 1) - 1)
+
+
+def _groups(host: np.ndarray, cap: int):
+  """The groups of `_reorder_grouped` (host).
+
+  Args:
+    host: (B, S, K, N) int32 routes.
+    cap: capacity of the call; a route of more points keeps its order.
+
+  Returns:
+    rank (G, group) int32 rows of the flat (B * S * K) routes, by point
+    count (stable; the last group padded with the longest route); width
+    (G,) int32 the `_rung` of each group's longest route (of at most
+    ``cap`` points), at most N; the widest of them, W.
+  """
+  n = host.shape[-1]
+  count = np.sum(host >= 0, axis=-1).reshape(-1)
+  total = count.size
+  group = min(ORDER_GROUP, total)
+  rank = np.argsort(count, kind="stable").astype(np.int32)
+  rank = np.concatenate([rank, np.full((-total % group,), rank[-1], np.int32)])
+  rank = rank.reshape(-1, group)
+  longest = np.minimum(count[rank].max(axis=1), cap)
+  width = np.asarray([min(_rung(int(z)), n) for z in longest], np.int32)
+  return rank, width, min(n, GROUPED_UP_TO)
+
+
+def _reorder_grouped(dist, routes, config, cap: int, host=None):
   """`order.reorder` of every team, run on groups of routes of like length.
 
   The routes of the whole batch (B * S * K) are sorted by point count and
-  taken `ORDER_GROUP` at a time (`lax.map`); each group is ordered at the
-  smallest of `_group_rungs` that holds its longest route, as teams of one
-  route over their own (c + 1, c + 1) travel (node 0 the agent's start,
-  then the route's points in order). The ordering gives a route the same
+  taken `ORDER_GROUP` at a time (`_groups`); each group is ordered at the
+  `_rung` of its longest route, as teams of one route over their own
+  (c + 1, c + 1) travel (node 0 the agent's start, then the route's points
+  in order), by one program per rung (`_order_rung`, shared by every call
+  whose groups need that rung). Routes of at most `order.KICK_FROM` points
+  are not kicked, so the ordering draws nothing (no keys). The ordering
+  gives a route the same
   order and length at any capacity that holds it (its search works in the
   compact order of its own valid nodes, its lengths are `ordered_sum`s,
-  whose trailing zeros change nothing), so the result is that of one call
-  at ``cap``; each group's search runs as long as its own longest route
-  needs, at its own width, instead of the batch's longest.
+  whose trailing zeros change nothing), so `_order_done` of the result is
+  that of one call at ``cap``; each group's search runs as long as its own
+  longest route needs, at its own width, instead of the batch's longest.
 
   Args:
-    dist: (B, V, V) travel; routes (B, S, K, N) int32; keys (B, S, K).
-    config: `RoutingConfig`; cap: static capacity of the call (at most
+    dist: (B, V, V) travel; routes (B, S, K, N) int32.
+    config: `RoutingConfig`; cap: capacity of the call (at most
       `GROUPED_UP_TO`); a route of more points keeps its order.
+    host: ``routes`` on the host, where the caller holds them already.
 
   Returns:
-    (routes (B, S, K, N), lengths (B, S, K)), as `order.reorder` per
-    restart.
+    rank (G, group) int32 rows of the flat routes; moved (G, group, W)
+    int32 their routes ordered (W as `_groups`); length (G, group).
+  """
+  host = np.asarray(routes) if host is None else host
+  rank, width, widest = _groups(host, cap)
+  moved = _put_like(np.zeros(rank.shape + (widest,), np.int32), dist)
+  length = _put_like(np.zeros(rank.shape, np.float32), dist)
+  rungs = sorted(set(width.tolist()))
+  rank, width = _put_like(rank, dist), _put_like(width, dist)
+  for c in rungs:
+    moved, length = _order_rung(dist, routes, rank, width, moved, length,
+                                config, c)
+  return rank, moved, length
+
+
+@functools.partial(programs.stored_jit, static_argnames=("config", "c"))
+def _order_rung(dist, routes, rank, width, moved, length, config, c: int):
+  """The groups of width ``c`` of `_reorder_grouped` ordered; the others as given.
+
+  Args:
+    dist: (B, V, V); routes (B, S, K, N) int32.
+    rank: (G, group) int32 rows of the flat routes; width (G,) int32.
+    moved: (G, group, W) int32 and length (G, group) float32, the groups
+      ordered so far.
+
+  Returns:
+    (moved, length) with the groups of width ``c`` ordered.
+  """
+  if c > order.KICK_FROM:
+    raise ValueError(f"c: at most order.KICK_FROM = {order.KICK_FROM}, got {c}")
+  b, s, k, n = routes.shape
+  flat = routes.reshape(b * s * k, n)
+  group, wide = rank.shape[1], moved.shape[2]
+
+  def run(rows):
+    team_of, agent = rows // (s * k), rows % k
+    head = flat[rows, :c]                                   # (G, c)
+    nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
+    on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
+    safe = jnp.where(on, nodes, 0)
+    local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
+    own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
+    out, size = order.reorder(local, own[:, None], None, config, c, False)
+    pos = out[:, 0]
+    out = jnp.where(pos >= 0, jnp.take_along_axis(
+        head, jnp.maximum(pos, 0), axis=1), -1)
+    out = jnp.concatenate(
+        [out, jnp.full((group, wide - c), -1, jnp.int32)], axis=1)
+    return out, size[:, 0]
+
+  def one_group(args):
+    rows, w, done, done_len = args
+    return jax.lax.cond(w == c, run, lambda _: (done, done_len), rows)
+
+  return jax.lax.map(one_group, (rank, width, moved, length))
+
+
+@functools.partial(programs.stored_jit, static_argnames="config")
+def _order_done(dist, routes, rank, moved, length, cap, best, best_len,
+                speed, amask, config):
+  """`_reorder_grouped`'s groups back in the routes' places, then `_keep`.
+
+  A route of more than ``cap`` (traced int32) points keeps its order and
+  length. Returns as `_order`.
   """
   b, s, k, n = routes.shape
-  cap = min(cap, n)
-  total = b * s * k
+  total, wide = b * s * k, moved.shape[2]
   flat = routes.reshape(total, n)
-  flat_keys = keys.reshape((total,) + keys.shape[3:])
   count = jnp.sum(flat >= 0, axis=1).astype(jnp.int32)
-  group = min(ORDER_GROUP, total)
-  rank = jnp.argsort(count, stable=True).astype(jnp.int32)
-  rank = jnp.concatenate([rank, jnp.full((-total % group,), rank[-1],
-                                         jnp.int32)]).reshape(-1, group)
-  rungs = _group_rungs(cap)
-
-  def branch(c):
-    def run(rows):
-      team_of, agent = rows // (s * k), rows % k
-      head = flat[rows, :c]                                   # (G, c)
-      nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
-      on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
-      safe = jnp.where(on, nodes, 0)
-      local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
-      own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
-      out, length = order.reorder(local, own[:, None], flat_keys[rows][:, None],
-                                  config, c, False)
-      pos = out[:, 0]
-      moved = jnp.where(pos >= 0, jnp.take_along_axis(
-          head, jnp.maximum(pos, 0), axis=1), -1)
-      moved = jnp.concatenate(
-          [moved, jnp.full((group, cap - c), -1, jnp.int32)], axis=1)
-      return moved, length[:, 0]
-    return run
-
-  def one_group(rows):
-    longest = jnp.max(count[rows])
-    which = jnp.sum(jnp.asarray(rungs[:-1], jnp.int32) < longest)
-    return jax.lax.switch(which, [branch(c) for c in rungs], rows)
-
-  moved, length = jax.lax.map(one_group, rank)
-  moved, length = moved.reshape(-1, cap), length.reshape(-1)
   rows = rank.reshape(-1)
   # Every route once (the padding rows repeat the last one, same values).
-  out = jnp.zeros((total, cap), jnp.int32).at[rows].set(moved)
-  out_len = jnp.zeros((total,), jnp.float32).at[rows].set(length)
-  out = jnp.concatenate([out, jnp.full((total, n - cap), -1, jnp.int32)],
+  out = jnp.zeros((total, wide), jnp.int32).at[rows].set(
+      moved.reshape(-1, wide))
+  out_len = jnp.zeros((total,), jnp.float32).at[rows].set(length.reshape(-1))
+  out = jnp.concatenate([out, jnp.full((total, n - wide), -1, jnp.int32)],
                         axis=1)
-  if cap < n:
-    # A route of more points than the capacity keeps its order and length.
-    kept = jax.vmap(jax.vmap(links.lengths, in_axes=(None, 0, None)),
-                    in_axes=(0, 0, None))(dist, routes, config.objective)
-    fits = count <= cap
-    out = jnp.where(fits[:, None], out, flat)
-    out_len = jnp.where(fits, out_len, kept.reshape(total))
-  return out.reshape(b, s, k, n), out_len.reshape(b, s, k)
+  kept = jax.vmap(jax.vmap(links.lengths, in_axes=(None, 0, None)),
+                  in_axes=(0, 0, None))(dist, routes, config.objective)
+  fits = count <= cap
+  out = jnp.where(fits[:, None], out, flat).reshape(b, s, k, n)
+  out_len = jnp.where(fits, out_len, kept.reshape(total)).reshape(b, s, k)
+  return (out, out_len) + _keep(out, out_len, best, best_len, speed, amask)
 
 
 def _keep(moved, moved_len, best, best_len, speed, amask):
@@ -440,16 +524,16 @@ def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
   s = config.restarts
   # Nothing is best yet: lengths of +inf keep every ordered team.
   none = np.full(routes.shape[:-1], np.inf, np.float32)
-  start, start_len, best, best_len = _order(
+  start, start_len, best, best_len = _order_round(
       dist, routes, keys, 0, routes, none, speed, amask, config,
-      _capacity(routes, config), config.ga_start)
+      config.ga_start)
   moved = start
   for rnd in range(1, config.rounds + 1):
     moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
                   symmetric, dist.shape[-1] >= SEQUENTIAL_NODES)
-    moved, _, best, best_len = _order(dist, moved, keys, rnd, best, best_len,
-                                      speed, amask, config,
-                                      _capacity(moved, config), False)
+    moved, _, best, best_len = _order_round(dist, moved, keys, rnd, best,
+                                            best_len, speed, amask, config,
+                                            False)
   # Skipped where no instance of the batch is small enough: each instance's
   # result is the same either way.
   small = np.sum(np.asarray(pmask), axis=-1) <= config.ga_finish
