@@ -212,6 +212,9 @@ def test_bad_config_names_the_field():
   with pytest.raises(ValueError, match="config.team_moves"):
     routing.solve(pts, starts, speed, jax.random.key(0),
                   config=routing.RoutingConfig(team_moves=1))
+  with pytest.raises(ValueError, match="config.kick_rounds"):
+    routing.solve(pts, starts, speed, jax.random.key(0),
+                  config=routing.RoutingConfig(kick_rounds="first"))
 
 
 def test_masked_agent_never_takes_a_point_even_at_distance_zero():

@@ -218,3 +218,44 @@ def test_route_of_at_most_greedy_from_points_keeps_its_start_order():
   np.testing.assert_allclose(float(length[0, 0]), float(ref_len[0]), rtol=1e-5)
   np.testing.assert_allclose(float(length[0, 0]),
                              _lengths(dist, np.asarray(out), 2)[0], rtol=1e-4)
+
+
+def _long_team(seed, n=700, k=2):
+  rng = np.random.default_rng(seed)
+  pts = rng.random((n, 2)) * 100.0
+  starts = rng.random((k, 2)) * 100.0
+  travel = _euclid(np.concatenate([starts, pts])).astype(np.float32)
+  return pts[None], starts[None], np.array([[1.0, 1.5]]), travel[None]
+
+
+def test_kicks_in_the_last_round_only():
+  """``kick_rounds="last"``: with no round after the start the start's
+  ordering is the last one and kicks, so the result equals "all" bit for
+  bit; with rounds, earlier orderings run without kicks (a different
+  result), and the routes stay valid, with lengths matching numpy."""
+  pts, starts, speed, travel = _long_team(5)
+  k, n = starts.shape[1], pts.shape[1]
+
+  def run(**kw):
+    config = dataclasses.replace(_LIGHT, **kw)
+    return routing.solve(pts, starts, speed, jax.random.key(1),
+                         travel_m=travel, config=config)
+
+  none_all = run(rounds=0, kick_rounds="all")
+  none_last = run(rounds=0, kick_rounds="last")
+  np.testing.assert_array_equal(np.asarray(none_all.routes),
+                                np.asarray(none_last.routes))
+  np.testing.assert_array_equal(np.asarray(none_all.route_length_m),
+                                np.asarray(none_last.route_length_m))
+  two_all = run(rounds=2, kick_rounds="all")
+  two_last = run(rounds=2, kick_rounds="last")
+  assert not np.array_equal(np.asarray(two_all.routes),
+                            np.asarray(two_last.routes))
+  routes = np.asarray(two_last.routes[0])
+  seen = np.concatenate([r[r >= 0] for r in routes])
+  np.testing.assert_array_equal(np.sort(seen), np.arange(n))
+  assert max(int((r >= 0).sum()) for r in routes) > order.KICK_FROM
+  for a in range(k):
+    r = routes[a][routes[a] >= 0]
+    np.testing.assert_allclose(two_last.route_length_m[0, a],
+                               _route_length(travel[0], k, a, r), rtol=1e-4)

@@ -98,7 +98,8 @@ def _start_tours(local, mask, given, objective: str, greedy: bool):
 
 
 def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
-            config, cap: int, full: bool) -> tuple[jax.Array, jax.Array]:
+            config, cap: int, full: bool,
+            kick: bool = True) -> tuple[jax.Array, jax.Array]:
   """Re-orders every route of a batch of teams in one TSP call.
 
   A route keeps its old order unless the new one is strictly shorter.
@@ -119,6 +120,7 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
       of more than `KICK_FROM` points is then kicked `KICKS_PER_POINT` times
       per point (iterated local search). Both follow the route's own count,
       not the capacity, so a route is ordered the same way in any batch.
+    kick: static; False: no kicks at any size (the local search alone).
 
   Returns:
     routes: (I, K, R) int32; lengths: (I, K) float32.
@@ -138,7 +140,7 @@ def reorder(dist: jax.Array, routes: jax.Array, keys: jax.Array,
          jnp.where(flat(head) >= 0, jnp.arange(1, cap + 1), -1)], axis=1)
     given = _start_tours(flat(local), flat(mask), given, config.objective,
                          cap > GREEDY_FROM)
-    kicked = cap > KICK_FROM
+    kicked = kick and cap > KICK_FROM
     tours, _ = tsp.improve(flat(local), flat(mask), given,
                            steps_per_node=config.improve_steps,
                            objective=config.objective,

@@ -281,13 +281,15 @@ def _move(dist, speed, amask, pmask, nbr, routes, keys, rnd, config,
                                 seeds))
 
 
-@functools.partial(programs.stored_jit, static_argnames=("config", "cap", "full"))
+@functools.partial(programs.stored_jit,
+                   static_argnames=("config", "cap", "full", "kick"))
 def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
-           cap: int, full: bool):
+           cap: int, full: bool, kick: bool = True):
   """Every route of every restart re-ordered at ``cap``, then the best so far kept.
 
   Mapped over the restarts with the (B, V, V) travel shared by all of them
-  (no per-restart copy of it). The re-ordered routes replace ``best`` where
+  (no per-restart copy of it); ``kick`` as `order.reorder`'s. The
+  re-ordered routes replace ``best`` where
   their (makespan, total time) is smaller (`_keep`); ``best_len`` all +inf
   keeps every re-ordered team (round 0, where nothing is best yet).
 
@@ -297,7 +299,7 @@ def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
   """
   _, s, k, _ = routes.shape
   route_keys = _keys(keys, s, k, rnd)
-  reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full)
+  reorder = lambda r, kk: order.reorder(dist, r, kk, config, cap, full, kick)
   ordered, length = jax.vmap(reorder, in_axes=(1, 1), out_axes=(1, 1))(
       routes, route_keys)
   return (ordered, length) + _keep(ordered, length, best, best_len, speed,
@@ -305,8 +307,11 @@ def _order(dist, routes, keys, rnd, best, best_len, speed, amask, config,
 
 
 def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
-                 config, full: bool):
+                 config, full: bool, kick: bool = True):
   """`_order` of one round at the capacity of its longest route (`_capacity`).
+
+  ``kick``: whether routes of more than `order.KICK_FROM` points are kicked
+  (`_kicks_in`).
 
   Where that capacity is at most `GROUPED_UP_TO` and the start is not the
   GA's, the routes are ordered in groups of like length instead
@@ -319,11 +324,16 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
   cap = _capacity(host, config)
   if full or min(cap, routes.shape[-1]) > GROUPED_UP_TO:
     return _order(dist, routes, keys, rnd, best, best_len, speed, amask,
-                  config, cap, full)
+                  config, cap, full, kick)
   rank, moved, length = _reorder_grouped(dist, routes, config, cap, host)
   return _order_done(dist, routes, rank, moved, length,
                      _put_like(np.int32(cap), dist), best,
                      _put_like(best_len, dist), speed, amask, config)
+
+
+def _kicks_in(rnd: int, config) -> bool:
+  """Whether round ``rnd``'s ordering kicks long routes (``config.kick_rounds``)."""
+  return config.kick_rounds == "all" or rnd == config.rounds
 
 
 def _put_like(x, like: jax.Array) -> jax.Array:
@@ -526,14 +536,14 @@ def _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
   none = np.full(routes.shape[:-1], np.inf, np.float32)
   start, start_len, best, best_len = _order_round(
       dist, routes, keys, 0, routes, none, speed, amask, config,
-      config.ga_start)
+      config.ga_start, _kicks_in(0, config))
   moved = start
   for rnd in range(1, config.rounds + 1):
     moved = _move(dist, speed, amask, pmask, nbr, moved, keys, rnd, config,
                   symmetric, dist.shape[-1] >= SEQUENTIAL_NODES)
     moved, _, best, best_len = _order_round(dist, moved, keys, rnd, best,
                                             best_len, speed, amask, config,
-                                            False)
+                                            False, _kicks_in(rnd, config))
   # Skipped where no instance of the batch is small enough: each instance's
   # result is the same either way.
   small = np.sum(np.asarray(pmask), axis=-1) <= config.ga_finish

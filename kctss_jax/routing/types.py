@@ -83,6 +83,14 @@ class RoutingConfig:
       0: only where no worse (the default: 0.02 ended random teams of
       50-100 points 0.1-0.3% later).
     perturb_moves: most inter-route moves after a perturbation.
+    kick_rounds: where the orderings of routes of more than
+      `order.KICK_FROM` points kick (iterated local search): "all" (every
+      round's ordering) or "last" (only the last round's; the earlier ones
+      run the local search alone). On DARP's grids (`experiments/
+      darp_grid.py`, `solve` over 550-1100 sub-cells per robot, warm,
+      same process) "last" took 0.35-0.43x the time of "all" and ended at
+      1.054-1.095 of DARP's bound instead of 1.041-1.063: the moves of
+      each round work on the kicked routes' lengths.
     tsp_capacity: longest route (points) that is re-ordered; longer routes
       keep the order the moves gave them. None: up to `order.MAX_ROUTE`
       (4095) points with `tsp.improve`, 511 (`order.MAX_GA_ROUTE`) for the
@@ -113,6 +121,7 @@ class RoutingConfig:
   team_moves: bool = True
   ga_start: bool = False
   ga_finish: int = 150
+  kick_rounds: Literal["all", "last"] = "all"
   tsp_capacity: int | None = None
   tsp: tsp.TSPConfig = dataclasses.field(default_factory=_route_tsp)
 

@@ -32,6 +32,9 @@ def check_config(config) -> None:
   if (isinstance(slack, bool) or not isinstance(slack, (int, float))
       or not 0.0 <= slack < 1.0):
     fail("config.accept_slack", f"must be a number in [0, 1), got {slack!r}")
+  if config.kick_rounds not in ("all", "last"):
+    fail("config.kick_rounds",
+         f"must be 'all' or 'last', got {config.kick_rounds!r}")
   for name in ("ga_start", "team_moves"):
     value = getattr(config, name)
     if not isinstance(value, bool):
