@@ -141,6 +141,41 @@ def test_balance_matches_numpy_reference():
     assert int((wins == last).sum()) == target[last]
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), num=st.integers(2, 70),
+       ties=st.booleans())
+def test_adjacent_order_stats_equal_the_sorted_entries(seed, num, ties):
+  """`construct.adjacent_order_stats` against `np.sort`: every rank, with
+  ties, zeros of both signs, negatives and infinities."""
+  rng = np.random.default_rng(seed)
+  x = rng.standard_normal(num).astype(np.float32) * 100
+  if ties:
+    x = np.round(x / 50) * 50
+  pick = rng.random(num)
+  x[pick < 0.1] = 0.0
+  x[(pick >= 0.1) & (pick < 0.15)] = -0.0
+  x[pick > 0.9] = np.inf
+  want = np.sort(x)
+  fn = jax.jit(construct.adjacent_order_stats)
+  for rank in range(num - 1):
+    got = fn(jnp.asarray(x), jnp.int32(rank))
+    assert float(got[0]) == want[rank] and float(got[1]) == want[rank + 1]
+
+
+def test_balance_matches_numpy_reference_with_ties():
+  """Integer costs: many margins tie where the prices are set."""
+  rng = np.random.default_rng(4)
+  for k, num in ((3, 40), (6, 90)):
+    cost = np.round(rng.random((k, num)) * 8).astype(np.float32)
+    pmask = np.arange(num) < num - 3
+    amask = np.ones(k, bool)
+    target = ref_targets(rng.uniform(0.5, 2, k), amask, int(pmask.sum()))
+    got = np.asarray(jax.jit(construct.balance, static_argnames="sweeps")(
+        cost, pmask, amask, jnp.asarray(target, jnp.int32), sweeps=4))
+    want = ref_balance(cost, pmask, amask, target, 4)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-5)
+
+
 def test_targets_sum_to_the_valid_points_and_follow_the_weights():
   amask = np.array([True, True, False, True])
   got = np.asarray(construct._targets(jnp.array([1.0, 2.0, 5.0, 1.0]),

@@ -121,6 +121,49 @@ def _targets(weight: jax.Array, amask: jax.Array, n: jax.Array) -> jax.Array:
                                                   edge[:-1]]), 0)
 
 
+def _sort_key(x: jax.Array) -> jax.Array:
+  """uint32 keys in the order of float32 ``x`` (-0.0 taken as 0.0)."""
+  bits = jax.lax.bitcast_convert_type(jnp.where(x == 0, 0.0, x).astype(
+      jnp.float32), jnp.uint32)
+  return jnp.where(bits >> 31 == 1, ~bits, bits | jnp.uint32(1 << 31))
+
+
+def _from_key(key: jax.Array) -> jax.Array:
+  """The float32 of each `_sort_key`."""
+  bits = jnp.where(key >> 31 == 1, key & jnp.uint32(0x7FFFFFFF), ~key)
+  return jax.lax.bitcast_convert_type(bits, jnp.float32)
+
+
+def adjacent_order_stats(x: jax.Array, rank: jax.Array):
+  """Entries ``rank`` and ``rank + 1`` of ``jnp.sort(x)``, without sorting.
+
+  A bitwise search on order-preserving integer keys for entry ``rank`` (32
+  passes, each counting the entries at or below a candidate key: O(32 N)
+  instead of a sort), then the next entry from one count and one minimum.
+
+  Args:
+    x: (N,) float32, no NaN.
+    rank: () int32 in [0, N - 1).
+
+  Returns:
+    Two () float32: ``jnp.sort(x)[rank]`` and ``jnp.sort(x)[rank + 1]``
+    (a zero as +0.0).
+  """
+  keys = _sort_key(x)
+  rank = jnp.asarray(rank, jnp.int32)
+
+  def bit(b, found):
+    step = jnp.uint32(1) << (31 - b).astype(jnp.uint32)
+    # The largest key with this bit 0 under the bits found so far.
+    trial = found | (step - jnp.uint32(1))
+    return jnp.where(jnp.sum(keys <= trial) >= rank + 1, found, found | step)
+
+  found = jax.lax.fori_loop(0, 32, bit, jnp.uint32(0))
+  above = jnp.min(jnp.where(keys > found, keys, jnp.uint32(0xFFFFFFFF)))
+  after = jnp.where(jnp.sum(keys <= found) >= rank + 2, found, above)
+  return _from_key(found), _from_key(after)
+
+
 def balance(cost: jax.Array, pmask: jax.Array, amask: jax.Array,
             target: jax.Array, sweeps: int) -> jax.Array:
   """(K,) prices making ``argmin_j cost[j] + price[j]`` near ``target``.
@@ -154,14 +197,18 @@ def balance(cost: jax.Array, pmask: jax.Array, amask: jax.Array,
     others = jnp.where(amask[:, None] & (jnp.arange(k) != j)[:, None],
                        cost + price[:, None], jnp.inf)
     margin = jnp.minimum(jnp.min(others, axis=0), big) - cost[j]
-    # Descending; masked points last.
-    order = jnp.sort(jnp.where(pmask, -margin, jnp.inf))
+    # The margins in descending order (masked points last): the first, the
+    # last valid one, and the t-th and (t + 1)-th.
     t = target[j]
-    hi = jnp.where(t > 0, -order[jnp.clip(t - 1, 0, num - 1)], 0.0)
-    lo = jnp.where(t < n, -order[jnp.clip(t, 0, num - 1)], 0.0)
-    value = jnp.where(t <= 0, -order[0] + 1.0,
-                      jnp.where(t >= n, -order[jnp.clip(n - 1, 0, num - 1)]
-                                - 1.0, 0.5 * (hi + lo)))
+    first = jnp.max(jnp.where(pmask, margin, -jnp.inf))
+    last = jnp.min(jnp.where(pmask, margin, jnp.inf))
+    before, at = adjacent_order_stats(jnp.where(pmask, -margin, jnp.inf),
+                                      jnp.clip(t - 1, 0, num - 2))
+    at = jnp.where(t <= 0, before, at)        # both entry 0 of the order
+    hi = jnp.where(t > 0, -before, 0.0)
+    lo = jnp.where(t < n, -at, 0.0)
+    value = jnp.where(t <= 0, first + 1.0,
+                      jnp.where(t >= n, last - 1.0, 0.5 * (hi + lo)))
     return price.at[j].set(jnp.where(amask[j] & (n > 0), value, price[j]))
 
   price = jnp.zeros((k,), jnp.float32)
