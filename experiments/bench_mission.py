@@ -2,9 +2,10 @@
 
 Default: 256 scenarios x 10 heterogeneous agents x 80x80 grids with
 rectangular obstacles, coverage mode, one random agent failing at a random
-time in each mission. The first call compiles (the planner once per sub-batch
-bucket, the time loop, the path builder); the warm calls repeat it with the
-same inputs. Prints compile time (first call minus the median warm call),
+time in each mission. The first call compiles (the planner once per rung of
+the re-plans' sub-batch ladder, the time loop, the path builder:
+`MissionConfig.replan_ladder`, off with ``--no-replan-ladder``); the warm
+calls repeat it with the same inputs. Prints compile time (first call minus the median warm call),
 warm run time (median), time per mission, planner calls and scenarios
 planned, the split between planning, path building and the time loop,
 completion times, re-plans, WAF, and every incomplete mission.
@@ -47,6 +48,9 @@ def main():
   parser.add_argument("--check-s", type=float, default=5.0)
   parser.add_argument("--replan-batch", choices=("pow2", "full"), default="pow2",
                       help="sub-batch padding of re-plans (MissionConfig.replan_batch)")
+  parser.add_argument("--replan-ladder", action=argparse.BooleanOptionalAction,
+                      default=True, help="re-plans share the planner's static sizes "
+                      "(MissionConfig.replan_ladder)")
   common_args.output(parser, "results/bench_mission.json")
   args = parser.parse_args()
 
@@ -59,7 +63,7 @@ def main():
   failures[np.arange(args.batch), who] = when
   config = MissionConfig(
       replan_share=args.replan_share, replan_check_s=args.check_s,
-      replan_batch=args.replan_batch,
+      replan_batch=args.replan_batch, replan_ladder=args.replan_ladder,
       planner=PlannerConfig(tsp=TSPConfig(steps=args.tsp_steps, population=4,
                                           children=2, chunk=16), routing="paper"))
   key = jax.random.key(args.seed)
@@ -92,6 +96,7 @@ def main():
       batch=args.batch, agents=args.agents, size=args.size,
       config=dict(tsp_steps=args.tsp_steps, replan_share=args.replan_share,
                   replan_check_s=args.check_s, replan_batch=args.replan_batch,
+                  replan_ladder=args.replan_ladder,
                   dt_s=config.dt_s,
                   p_detect=config.p_detect, p_false_alarm=config.p_false_alarm,
                   failure_timeout_s=config.failure_timeout_s),

@@ -17,6 +17,16 @@ padded with blank rows to the whole batch size (or to a power of two,
 `config.replan_batch`; the planner compiles once per size): the
 current belief is the prior, the agents not known to have failed are live, at
 their current positions. Then the loop resumes (`kctss_jax.timeloop`).
+
+The shape ladder (`config.replan_ladder`) keeps a study's planner calls on a
+few shapes: power-of-two sub-batches of at least an eighth of the batch
+(`replan_size`), the largest waypoint capacity, route width and path sizes
+of the calls so far (a re-plan of a partly explored map fits in the first
+plan's), the selection window of the batch's largest FoV and whole TSP
+chunks (`planner.ShapeFloors`). The host work between the stages runs as
+two jitted programs per sub-batch size (`_take_rows`, `_install`), not as
+eager operations that compile one program per row count. It is all
+padding: the missions are the same without it.
 `simulate_batch(..., return_stats=True)` also returns the planner calls and
 times (`MissionStats`).
 
@@ -46,6 +56,7 @@ from kctss_jax import metrics
 from kctss_jax import motion
 from kctss_jax import parallel
 from kctss_jax import planner
+from kctss_jax import programs
 from kctss_jax import sensing
 from kctss_jax import timeloop
 from kctss_jax.scenario import is_batched, stack
@@ -132,80 +143,137 @@ def _check_prior_updates(prior_updates, batch, b):
 # ---------------------------------------------------------------- host loop
 
 
+def replan_size(n: int, batch_size: int, config: MissionConfig) -> int:
+  """Rows of the planner call that re-plans `n` of `batch_size` scenarios.
+
+  "full": the whole batch; "pow2": a power of two >= n (at most the batch),
+  with `config.replan_ladder` at least an eighth of the batch (rounded up to
+  a power of two), so a study's re-plans meet at most four sizes.
+  """
+  if config.replan_batch == "full":
+    return batch_size
+  size = buckets.pow2_capped(n, batch_size)
+  if config.replan_ladder:
+    size = max(size, min(batch_size, buckets.pow2(-(-batch_size // 8))))
+  return size
+
+
+@programs.stored_jit
+def _take_rows(free, belief, pos, speed, fov, cell_size, plan_keys, idx, real,
+               known, replans):
+  """The planner's inputs of the scenarios `idx` (S,), one program per S.
+
+  Args:
+    free, belief, pos, speed, fov, cell_size, plan_keys: the batch's
+      (`Static`, `State` fields and the planning keys), B rows.
+    idx: (S,) int32 rows to plan; real: (S,) bool, False for padding rows;
+    known: (S, K) bool agents to plan for; replans: (S,) int32 re-plan counts.
+
+  Returns:
+    (the `Scenario` sub-batch, its (S,) planning keys): padding rows have a
+    certain map (prior 0), so almost no planner work.
+  """
+  sub_free = free[idx]
+  prior = jnp.where(sub_free & real[:, None, None], jnp.clip(belief[idx], 0, 1), 0.0)
+  sub = Scenario(free=sub_free, prior=prior, agents_xy=pos[idx], speed_mps=speed[idx],
+                 fov_m=fov[idx], agent_mask=known, cell_size=cell_size[idx])
+  return sub, jax.vmap(jax.random.fold_in)(plan_keys[idx], replans)
+
+
 def _replan_batch(st: timeloop.State, sx: timeloop.Static, rows: np.ndarray, now_s: float,
                   plan_keys, replans: np.ndarray, config: MissionConfig,
                   batch_size: int):
   """The sub-batch of scenarios `rows` to re-plan, padded to a bucket size.
 
   Returns:
-    (sub, keys, known): the `Scenario` sub-batch (size rows; padding rows are
-    blank copies of the first row: a certain map, so almost no planner work,
-    and its first live agent), its planning keys, and (size, K) numpy bool
-    agents not known to have failed.
+    (sub, keys, known, padded): the `Scenario` sub-batch (size rows; padding
+    rows are blank copies of the first row: a certain map, so almost no
+    planner work, and its first live agent), its planning keys, (size, K)
+    numpy bool agents not known to have failed, and the (size,) rows.
   """
   n = len(rows)
-  size = (batch_size if config.replan_batch == "full"
-          else buckets.pow2_capped(n, batch_size))
-  padded = np.concatenate([rows, np.full(size - n, rows[0], rows.dtype)])
-  idx = jnp.asarray(padded)
-  real = jnp.asarray(np.arange(size) < n)
+  size = replan_size(n, batch_size, config)
+  padded = np.concatenate([rows, np.full(size - n, rows[0], rows.dtype)]).astype(np.int32)
+  real = np.arange(size) < n
   known = np.asarray(sx.agent_mask)[padded] & ~(
       np.asarray(sx.fail_time)[padded] + config.failure_timeout_s <= now_s)
   blank_agents = np.zeros_like(known)
   blank_agents[np.arange(size), np.argmax(known, axis=1)] = True
-  known = np.where(np.asarray(real)[:, None], known, blank_agents & known)
-  free = sx.free[idx]
-  prior = jnp.where(free & real[:, None, None],
-                    jnp.clip(st.belief[idx], 0, 1), 0.0)
-  sub = Scenario(free=free, prior=prior, agents_xy=st.pos[idx],
-                 speed_mps=sx.speed[idx], fov_m=sx.fov[idx],
-                 agent_mask=jnp.asarray(known), cell_size=sx.cell_size[idx])
-  keys = jax.vmap(jax.random.fold_in)(plan_keys[idx],
-                                      jnp.asarray(replans[padded]))
-  return sub, keys, known
+  known = np.where(real[:, None], known, blank_agents & known)
+  # Host arrays go to the device as they are (jnp.asarray compiles a copy);
+  # the gathers run as one program per size, not as eager ops per row count.
+  sub, keys = _take_rows(sx.free, st.belief, st.pos, sx.speed, sx.fov, sx.cell_size,
+                         plan_keys, *jax.device_put(
+                             (padded, real, known, replans[padded].astype(np.int32))))
+  return sub, keys, known, padded
+
+
+@programs.stored_jit
+def _install(st: timeloop.State, idx, real, known, paths, lengths, now_s):
+  """The new paths of the scenarios `idx` (S,) put into the state.
+
+  Args:
+    st: the batch's state (B rows, path capacity L0 <= L).
+    idx: (S,) int32 rows; real: (S,) bool, False for padding rows (dropped).
+    known: (S, K) bool agents planned for.
+    paths: (S, K, L, 2) float32; lengths: (S, K) int32.
+    now_s: () float32 the time of the plan.
+
+  Returns:
+    The state with path capacity L, those rows' paths installed.
+  """
+  grow = paths.shape[2] - st.path.shape[2]
+  path = st.path if grow == 0 else jnp.pad(st.path, ((0, 0), (0, 0), (0, grow), (0, 0)))
+  rows = jnp.where(real, idx, st.done.shape[0])   # out of range: dropped
+  put = lambda x, v: x.at[rows].set(v, mode="drop")
+  working = (lengths > 0) & known
+  done = st.done[idx]
+  # Nothing left to plan for the live agents: the mission cannot progress.
+  stalled = ~jnp.any(working, axis=1) & ~done
+  return st.replace(
+      path=put(path, paths), path_len=put(st.path_len, lengths),
+      path_idx=put(st.path_idx, jnp.zeros_like(lengths)),
+      working=put(st.working, working), excluded=put(st.excluded, ~known),
+      pending=put(st.pending, jnp.zeros_like(done)),
+      done=put(st.done, done | stalled),
+      stop_time=put(st.stop_time, jnp.where(stalled, now_s, st.stop_time[idx])))
 
 
 def _replan(st: timeloop.State, sx: timeloop.Static, rows: np.ndarray, now_s: float,
             plan_keys, replans: np.ndarray, config: MissionConfig,
-            batch_size: int, stats: dict, tsp_workers: int) -> timeloop.State:
+            batch_size: int, stats: dict, tsp_workers: int,
+            floors: dict) -> timeloop.State:
   """Plans scenarios `rows` on their current state and installs the paths.
 
   Adds the planner call's counts and times to `stats` (this call's own).
+  `floors` holds the static sizes the calls share (``"plan"``: the
+  planner's `ShapeFloors`, ``"detours"``: the path builder's detour count);
+  with `config.replan_ladder` they grow to each call's sizes.
   """
   n = len(rows)
-  sub, keys, known = _replan_batch(st, sx, rows, now_s, plan_keys, replans,
-                                   config, batch_size)
+  sub, keys, known, padded = _replan_batch(st, sx, rows, now_s, plan_keys, replans,
+                                           config, batch_size)
+  ladder = config.replan_ladder
   t0 = time.perf_counter()
   plan = jax.block_until_ready(planner.plan_core(
-      sub, keys, config=config.planner, tsp_workers=tsp_workers))
+      sub, keys, config=config.planner, tsp_workers=tsp_workers,
+      floors=floors["plan"], num_real=n if ladder else None))
   t1 = time.perf_counter()
   stats["planner_calls"] += 1
   stats["scenarios_planned"] += n
   stats["scenarios_planned_padded"] += known.shape[0]
-  paths, lengths = motion.build_paths(
+  paths, lengths, detours = motion.build_paths(
       sub.free, sub.cell_size, sub.agents_xy, plan.waypoints, plan.routes,
-      max_los_cells=config.planner.max_los_cells, min_capacity=st.path.shape[2])
+      max_los_cells=config.planner.max_los_cells, min_capacity=st.path.shape[2],
+      min_detours=floors["detours"], return_detours=True)
   stats["plan_s"] += t1 - t0
   stats["paths_s"] += time.perf_counter() - t1
-  capacity = paths.shape[2]
-  if capacity > st.path.shape[2]:
-    grow = capacity - st.path.shape[2]
-    st = st.replace(path=jnp.pad(st.path, ((0, 0), (0, 0), (0, grow), (0, 0))))
-  rows_j = jnp.asarray(rows)
-  lengths = lengths[:n]
-  working = (lengths > 0) & jnp.asarray(known[:n])
-  stalled = ~jnp.any(working, axis=1) & ~st.done[rows_j]
-  return st.replace(
-      path=st.path.at[rows_j].set(paths[:n]),
-      path_len=st.path_len.at[rows_j].set(lengths),
-      path_idx=st.path_idx.at[rows_j].set(0),
-      working=st.working.at[rows_j].set(working),
-      excluded=st.excluded.at[rows_j].set(~jnp.asarray(known[:n])),
-      pending=st.pending.at[rows_j].set(False),
-      # Nothing left to plan for the live agents: the mission cannot progress.
-      done=st.done.at[rows_j].set(st.done[rows_j] | stalled),
-      stop_time=st.stop_time.at[rows_j].set(
-          jnp.where(stalled, now_s, st.stop_time[rows_j])))
+  if ladder:
+    floors["plan"] = floors["plan"].grown(plan)
+    floors["detours"] = max(floors["detours"], detours)
+  real = np.arange(len(padded)) < n
+  return _install(st, *jax.device_put((padded, real, known)), paths, lengths,
+                  jax.device_put(np.float32(now_s)))
 
 
 def _static_inputs(batch: Scenario, fail, target_rc, updates, target_keys,
@@ -312,9 +380,15 @@ def simulate_core(batch: Scenario, keys, fail, target_rc=None, updates=None,
                            1.0)
   st = timeloop.initial_sense(_initial_state(batch), sx, config, window)
   replans = np.zeros(b, np.int32)
+  # Static sizes the planner calls share (see `_replan`): the selection
+  # window of the batch's largest FoV, whole TSP chunks.
+  floors = {"plan": planner.ShapeFloors(), "detours": 8}
+  if config.replan_ladder:
+    radius = int(np.ceil(np.max(np.where(mask_np, fov_cells, 0.0)) / 2.0))
+    floors["plan"] = planner.ShapeFloors(radius=radius, full_chunks=True)
   replan = functools.partial(_replan, sx=sx, plan_keys=plan_keys,
                              replans=replans, config=config, batch_size=b,
-                             stats=stats, tsp_workers=tsp_workers)
+                             stats=stats, tsp_workers=tsp_workers, floors=floors)
   rows = np.flatnonzero(~np.asarray(st.done))
   if len(rows):
     st = replan(st, rows=rows, now_s=0.0)

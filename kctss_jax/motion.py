@@ -313,7 +313,8 @@ def _remember_steps(shape: tuple[int, int], steps: int) -> None:
 
 
 def build_paths(free, cell_size, start_xy, waypoints_xy, routes, *,
-                max_los_cells: int, min_capacity: int = 16):
+                max_los_cells: int, min_capacity: int = 16,
+                min_detours: int = 8, return_detours: bool = False):
   """Host driver: polylines for a batch of routes, with bucketed static sizes.
 
   Args:
@@ -324,21 +325,30 @@ def build_paths(free, cell_size, start_xy, waypoints_xy, routes, *,
     routes: (B, K, R) int32 waypoint indices, -1 padding.
     max_los_cells: longest straight hop in cells.
     min_capacity: smallest path capacity L to return.
+    min_detours: smallest static detour count of `assemble_paths` (a caller
+      passing the last call's keeps one compiled size; paths do not depend
+      on it).
+    return_detours: also return the detour count used.
 
   Returns:
     paths (B, K, L, 2) float32 and lengths (B, K) int32, L a power of two
-    >= every length and >= `min_capacity`.
+    >= every length and >= `min_capacity`; with `return_detours` also the
+    static detour count (int).
   """
   routes = np.asarray(routes, np.int32)
   b, k, r = routes.shape
   r_cap = buckets.pow2(max(r, 16))
   if r_cap > r:
     routes = np.pad(routes, ((0, 0), (0, 0), (0, r_cap - r)), constant_values=-1)
-  routes = jnp.asarray(routes)
+  # Host arrays go to the device as they are (jnp.asarray compiles a copy),
+  # and the small reductions below run in numpy (an eager jnp reduction
+  # compiles a program per shape).
+  routes = jax.device_put(routes)
   args = (free, cell_size, start_xy, waypoints_xy, routes)
   need = detour_hops(*args, max_los_cells)
   # Coarse power-of-two buckets (with floors) keep the compiled sizes few.
-  num_detours = buckets.pow2(max(8, int(jnp.max(jnp.sum(need, axis=(1, 2))))))
+  most = int(np.max(np.sum(np.asarray(need), axis=(1, 2))))
+  num_detours = buckets.pow2(max(8, min_detours, most))
   # The detour length bound starts from the last one that sufficed on this
   # grid shape and doubles when a detour runs out of steps (the paths do not
   # depend on it once it suffices).
@@ -348,11 +358,11 @@ def build_paths(free, cell_size, start_xy, waypoints_xy, routes, *,
   while True:
     paths, lengths, truncated = assemble_paths(*args, need, num_detours,
                                                num_steps, capacity)
-    if bool(jnp.any(truncated)):
+    if bool(np.any(np.asarray(truncated))):
       num_steps *= 2
       _remember_steps(shape, num_steps)
       continue
-    longest = int(jnp.max(lengths))
+    longest = int(np.max(np.asarray(lengths)))
     if longest <= capacity:
-      return paths, lengths
+      return (paths, lengths, num_detours) if return_detours else (paths, lengths)
     capacity = buckets.pow2(longest)

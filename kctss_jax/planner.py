@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import os
+from typing import NamedTuple
 
 import chex
 import jax
@@ -52,6 +53,35 @@ from kctss_jax.types import Plan, PlannerConfig, Scenario, check_planner_config
 PAD_VALUES = {"assignment": -1, "routes": -1}
 
 
+class ShapeFloors(NamedTuple):
+  """Lower bounds of `plan_core`'s static sizes, so that its calls share programs.
+
+  A mission study plans a batch, then re-plans sub-batches of it; each call
+  would pick its own capacities from its data and compile every stage again.
+  With the floors of the largest call so far every later call that fits in
+  them meets the same shapes. Each size is only padding (masks, -1 routes):
+  the plans are the same.
+
+  Attributes:
+    waypoints: waypoint capacity Wp (0: the call's own
+      `stages.waypoint_capacity`).
+    route: route width R (0: the call's own).
+    radius: the selection window's radius in cells (0: the call's own, from
+      its live agents' FoVs).
+    full_chunks: TSP chunks padded to the solver's whole chunk
+      (`stages.route`).
+  """
+  waypoints: int = 0
+  route: int = 0
+  radius: int = 0
+  full_chunks: bool = False
+
+  def grown(self, plan_: Plan) -> "ShapeFloors":
+    """These floors raised to the sizes of `plan_` (a batched `Plan`)."""
+    return self._replace(waypoints=max(self.waypoints, plan_.waypoints.shape[1]),
+                         route=max(self.route, plan_.routes.shape[2]))
+
+
 def default_tsp_workers() -> int:
   """Threads that compile and run the TSP buckets side by side: up to 4."""
   return max(1, min(4, os.cpu_count() or 1))
@@ -59,7 +89,8 @@ def default_tsp_workers() -> int:
 
 def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
               config: PlannerConfig = PlannerConfig(),
-              tsp_workers: int = 1) -> Plan:
+              tsp_workers: int = 1, floors: ShapeFloors = ShapeFloors(),
+              num_real: int | None = None) -> Plan:
   """`plan_batch` on the current device, inputs already checked.
 
   Args:
@@ -68,6 +99,9 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
     eta: None or (B, K) float32 clustering weights replacing the competency.
     config: checked planner settings.
     tsp_workers: threads running TSP buckets side by side.
+    floors: lower bounds of the static sizes (`ShapeFloors`).
+    num_real: None, or the rows that matter: the rows past it are padding
+      and get no routes (no TSP work; all -1, length 0).
 
   Returns:
     The batched `Plan` (see `plan_batch`).
@@ -75,6 +109,8 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
   cov = stages.coverage(batch, config.entropy_threshold)
   capacity = stages.waypoint_capacity(int(np.max(np.asarray(cov.wp.count))), config,
                                       "waypoints")
+  if config.max_waypoints is None:
+    capacity = max(capacity, floors.waypoints)
   if eta is None and config.tuned_competency:
     eta = stages.tune(batch, cov, capacity, config)
   elif (eta is None and config.use_competency
@@ -87,6 +123,8 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
   config = stages.without_options(config)
   alloc = stages.allocate(batch, cov, eta, capacity, config)
   live = np.asarray(batch.agent_mask)
+  if num_real is not None:
+    live = live & (np.arange(live.shape[0]) < num_real)[:, None]
   if minmax:
     alloc, routes, fwd, rev = _minmax_routes(batch, cov, alloc, keys, config)
   if retile:
@@ -95,10 +133,16 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
   if retile or not minmax:
     sizes = np.asarray(alloc.sizes)                     # (B, K)
     routes, fwd, rev = stages.route(batch, alloc, keys, sizes, live, config,
-                                    workers=tsp_workers)
+                                    workers=tsp_workers,
+                                    full_chunks=floors.full_chunks)
+  if routes.shape[2] < floors.route:
+    routes = np.pad(np.asarray(routes),
+                    ((0, 0), (0, 0), (0, floors.route - routes.shape[2])),
+                    constant_values=-1)
 
   fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
   max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))
+  max_radius = max(max_radius, floors.radius)
   # Host arrays go to the device as they are (jnp.asarray compiles a copy).
   routes, fwd, rev = (jax.device_put(x) if isinstance(x, np.ndarray) else x
                       for x in (routes, fwd, rev))

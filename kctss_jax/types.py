@@ -396,6 +396,12 @@ class MissionConfig:
       batch with blank rows (no waypoints), so the planner compiles for one
       batch size; "pow2" pads to a power of two (less padding work, one set
       of compilations per size).
+    replan_ladder: the planner calls of a mission study share a few shapes:
+      with "pow2" a re-planned sub-batch is padded to at least an eighth of
+      the batch (a power of two), re-plans keep the largest waypoint
+      capacity, route width, selection window and path sizes so far, and
+      the TSP chunks are whole. All of it is padding (the missions are the
+      same); False: every call's own sizes (more programs to compile).
     planner: settings of the planner used for the first plan and re-plans.
   """
   mode: Literal["coverage", "search"] = "coverage"
@@ -412,6 +418,7 @@ class MissionConfig:
   replan_share: float = 0.5
   replan_check_s: float = 1.0
   replan_batch: Literal["pow2", "full"] = "full"
+  replan_ladder: bool = True
   planner: PlannerConfig = PlannerConfig()
 
 
@@ -530,6 +537,7 @@ def check_mission_config(config: MissionConfig) -> None:
       ("replan_check_s", fin(config.replan_check_s)
        and config.replan_check_s > 0),
       ("replan_batch", config.replan_batch in ("pow2", "full")),
+      ("replan_ladder", isinstance(config.replan_ladder, bool)),
       ("planner", isinstance(config.planner, PlannerConfig))))
   if config.max_time_s / config.dt_s > 10_000_000:
     _refuse("config.max_time_s", f"{config.max_time_s} is more than 1e7 "
