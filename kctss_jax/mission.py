@@ -19,8 +19,8 @@ current belief is the prior, the agents not known to have failed are live, at
 their current positions. Then the loop resumes (`kctss_jax.timeloop`).
 
 The shape ladder (`config.replan_ladder`) keeps a study's planner calls on a
-few shapes: power-of-two sub-batches of at least an eighth of the batch
-(`replan_size`), the largest waypoint capacity, route width and path sizes
+few shapes: re-plans in pieces of an eighth of the batch, each padded to it
+(`replan_pieces`, `replan_size`), the largest waypoint capacity, route width and path sizes
 of the calls so far (a re-plan of a partly explored map fits in the first
 plan's), the selection window of the batch's largest FoV and whole TSP
 chunks (`planner.ShapeFloors`). The host work between the stages runs as
@@ -156,6 +156,20 @@ def replan_size(n: int, batch_size: int, config: MissionConfig) -> int:
   if config.replan_ladder:
     size = max(size, min(batch_size, buckets.pow2(-(-batch_size // 8))))
   return size
+
+
+def replan_pieces(rows: np.ndarray, batch_size: int, config: MissionConfig):
+  """The planner calls of the re-plans of `rows` at one check.
+
+  With `config.replan_ladder` and "pow2" a re-plan of more rows than the
+  ladder's smallest size (`replan_size(1, ...)`) is split into pieces of
+  that size, so every re-plan meets the same shapes (each scenario's plan
+  depends only on its own inputs and key); otherwise one call.
+  """
+  if not config.replan_ladder or config.replan_batch == "full":
+    return [rows]
+  size = replan_size(1, batch_size, config)
+  return [rows[i:i + size] for i in range(0, len(rows), size)]
 
 
 @programs.stored_jit
@@ -412,7 +426,8 @@ def simulate_core(batch: Scenario, keys, fail, target_rc=None, updates=None,
       break
     rows = np.flatnonzero(np.asarray(st.pending) & ~done)
     replans[rows] += 1
-    st = replan(st, rows=rows, now_s=s * config.dt_s)
+    for piece in replan_pieces(rows, b, config):
+      st = replan(st, rows=piece, now_s=s * config.dt_s)
   return (_result(batch, st, sx, curve, int(step), replans, config),
           MissionStats(**stats))
 

@@ -397,11 +397,13 @@ class MissionConfig:
       batch size; "pow2" pads to a power of two (less padding work, one set
       of compilations per size).
     replan_ladder: the planner calls of a mission study share a few shapes:
-      with "pow2" a re-planned sub-batch is padded to at least an eighth of
-      the batch (a power of two), re-plans keep the largest waypoint
-      capacity, route width, selection window and path sizes so far, and
-      the TSP chunks are whole. All of it is padding (the missions are the
-      same); False: every call's own sizes (more programs to compile).
+      with "pow2" the scenarios re-planned at a check are planned in pieces
+      of an eighth of the batch (a power of two), each padded to it (the
+      first plan: a power of two of at least that); every call keeps the
+      largest waypoint capacity, route width, selection window and path
+      sizes so far, and the TSP chunks are whole. All of it is padding (the
+      missions are the same); False: every call's own sizes (more programs
+      to compile).
     planner: settings of the planner used for the first plan and re-plans.
   """
   mode: Literal["coverage", "search"] = "coverage"

@@ -1,7 +1,7 @@
 """The mission shape ladder: re-plans share the planner's programs, same missions.
 
-With `MissionConfig.replan_ladder` a re-planned sub-batch is padded to a
-coarse ladder of sizes and every planner call reuses the largest static sizes
+With `MissionConfig.replan_ladder` re-plans go in pieces of one size (the
+first plan: a coarse ladder of sizes) and every planner call reuses the largest static sizes
 so far (waypoint capacity, route width, selection window, path sizes, whole
 TSP chunks). All of it is padding, so the missions must be the same as with
 every call's own sizes.
@@ -45,6 +45,17 @@ def test_replan_size_ladder():
   # Every size of a 256-mission batch's ladder: 32, 64, 128, 256.
   assert sorted({mission.replan_size(n, 256, ladder) for n in range(1, 257)}) == \
       [32, 64, 128, 256]
+
+
+def test_replan_pieces():
+  rows = np.arange(3, 40)
+  pieces = mission.replan_pieces(rows, 256, CONFIG)
+  assert [len(p) for p in pieces] == [32, 5]
+  np.testing.assert_array_equal(np.concatenate(pieces), rows)
+  assert [len(p) for p in mission.replan_pieces(rows[:3], 256, CONFIG)] == [3]
+  for other in (dataclasses.replace(CONFIG, replan_ladder=False),
+                dataclasses.replace(CONFIG, replan_batch="full")):
+    assert [len(p) for p in mission.replan_pieces(rows, 256, other)] == [37]
 
 
 def _start(batch, config):
@@ -100,7 +111,8 @@ def test_missions_identical_with_and_without_the_ladder():
     out[ladder] = kctss_jax.simulate_batch(batch, jax.random.key(5), config, failures,
                                            return_stats=True)
   (on, on_stats), (off, off_stats) = out[True], out[False]
-  assert on_stats.planner_calls == off_stats.planner_calls > 2
+  # Re-plans of more rows than the ladder's smallest size go in pieces.
+  assert on_stats.planner_calls >= off_stats.planner_calls > 2
   assert on_stats.scenarios_planned == off_stats.scenarios_planned
   assert on_stats.scenarios_planned_padded > off_stats.scenarios_planned_padded
   for name in on.keys():
