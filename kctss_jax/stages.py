@@ -11,20 +11,18 @@ one by one (e.g. to compare clustering weights on one coverage):
    (`eta ** exponent`) and `retile` (per-agent tiles).
 3. `route`: one TSP per agent, all clusters of the batch together, in buckets
    of similar size (host scheduling; `workers` threads run buckets side by
-   side; `full_chunks` pads every chunk to the solver's chunk rows).
+   side).
 4. `select`: path selection (both traversal directions, team information
    gain) and the scores -> `Plan`.
 """
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
 
 import chex
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from kctss_jax import belief
 from kctss_jax import buckets
@@ -35,9 +33,10 @@ from kctss_jax import metrics
 from kctss_jax import programs
 from kctss_jax import selection
 from kctss_jax import tiling
-from kctss_jax import tours
 from kctss_jax import waypoints
+from kctss_jax.tours import route
 from kctss_jax.types import Plan, PlannerConfig, Scenario
+
 
 
 def _start_cells(scenario: Scenario) -> chex.Array:
@@ -256,78 +255,6 @@ def waypoint_capacity(most: int, config: PlannerConfig, what: str) -> int:
     raise ValueError(f"config.max_waypoints: {config.max_waypoints} is fewer "
                      f"than the {most} {what} a scenario needs")
   return config.max_waypoints
-
-
-# ---------------------------------------------------------------- stage 3
-
-
-def route(batch, alloc, keys, sizes, live, config, workers: int = 1, *,
-          full_chunks: bool = False):
-  """`tours.route`: routes and open-path lengths of every live agent's cluster.
-
-  With ``full_chunks`` every chunk of a node bucket is padded to the
-  solver's whole chunk (`TSPConfig.chunk` rows), not a short last chunk to
-  a power of two: the TSP programs then have one shape per node bucket
-  whatever the number of clusters, so the calls of a mission study (a
-  first plan, then re-plans of a few scenarios) compile each bucket once.
-  Padding clusters are blank (pairs (-1, -1)) and every cluster's result
-  depends only on its own inputs and key, so the routes are the same.
-
-  Args:
-    batch, alloc, keys, sizes, live, config, workers: see `tours.route`.
-    full_chunks: pad every chunk to the solver's chunk rows.
-
-  Returns:
-    routes (B, K, R) int32 with -1 padding, forward and reverse open-path
-    lengths (B, K) float32 (R: the largest node bucket less one).
-  """
-  if not full_chunks:
-    return tours.route(batch, alloc, keys, sizes, live, config, workers)
-  b, num_agents = sizes.shape
-  node_buckets = np.where(live, np.vectorize(tours._node_bucket)(sizes + 1), 0)
-  route_len = max(int(node_buckets.max()) - 1, 1)
-  routes = np.full((b, num_agents, route_len), -1, np.int32)
-  fwd = np.zeros((b, num_agents), np.float32)
-  rev = np.zeros((b, num_agents), np.float32)
-  jobs = []
-  for num_nodes in sorted(set(node_buckets[live].tolist()), reverse=True):
-    pairs = np.argwhere((node_buckets == num_nodes) & live).astype(np.int32)
-    # Largest clusters first, as in `tours.route`.
-    pairs = pairs[np.argsort(-sizes[pairs[:, 0], pairs[:, 1]], kind="stable")]
-    jobs.append((num_nodes, pairs))
-  run = lambda job: _solve_full_chunks(batch, alloc, keys, job[1], job[0], config)
-  workers = min(len(jobs), workers)
-  if workers > 1:
-    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-      results = list(pool.map(run, jobs))
-  else:
-    results = [run(job) for job in jobs]
-  for (num_nodes, pairs), (r, f, v) in zip(jobs, results):
-    bi, ki = pairs[:, 0], pairs[:, 1]
-    routes[bi, ki, :num_nodes - 1] = r
-    fwd[bi, ki] = f
-    rev[bi, ki] = v
-  return routes, fwd, rev
-
-
-def _solve_full_chunks(batch, alloc, keys, pairs, num_nodes, config):
-  """The clusters `pairs` (P, 2) of one node bucket in whole chunks.
-
-  Returns routes (P, num_nodes - 1), forward and reverse lengths (P,).
-  """
-  size = tours._tsp_config(num_nodes, config).chunk
-  out = []
-  for start in range(0, len(pairs), size):
-    stop = min(start + size, len(pairs))
-    chunk = np.full((size, 2), -1, np.int32)
-    chunk[:stop - start] = pairs[start:stop]
-    inputs = tours._stage_gather(batch, alloc, jax.device_put(chunk), keys, num_nodes)
-    dist = tours._stage_travel(inputs, config.max_los_cells)
-    out.append(tours._stage_tsp(inputs.idx, inputs.node_mask, dist, inputs.key,
-                                config))
-  # Chunks are dispatched asynchronously; read them back once all are queued.
-  return tuple(np.concatenate([np.asarray(res[i]) for res in out])[:len(pairs)]
-               for i in range(3))
 
 
 # ---------------------------------------------------------------- stage 4

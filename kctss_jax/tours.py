@@ -165,14 +165,17 @@ def _tsp_config(num_nodes: int, config: PlannerConfig) -> tsp.TSPConfig:
   return dataclasses.replace(tsp_config, objective=config.tsp_objective)
 
 
-def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
-  """All clusters `pairs` (P, 2) of one node bucket, in chunks."""
+def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config,
+                  full_chunks: bool = False):
+  """All clusters `pairs` (P, 2) of one node bucket, in chunks (each padded
+  to the solver's chunk rows with ``full_chunks``, see `route`)."""
   size = _tsp_config(num_nodes, config).chunk
   out = []
   for start, stop in _chunks(len(pairs), size):
-    chunk = np.full((_chunk_size(stop - start, size), 2), -1, np.int32)
+    rows = size if full_chunks else _chunk_size(stop - start, size)
+    chunk = np.full((rows, 2), -1, np.int32)
     chunk[:stop - start] = pairs[start:stop]
-    inputs = _stage_gather(batch, alloc, jnp.asarray(chunk), keys, num_nodes)
+    inputs = _stage_gather(batch, alloc, jax.device_put(chunk), keys, num_nodes)
     dist = _stage_travel(inputs, config.max_los_cells)
     out.append(_stage_tsp(inputs.idx, inputs.node_mask, dist, inputs.key, config))
   # Chunks are dispatched asynchronously; read them back once all are queued.
@@ -181,13 +184,20 @@ def _solve_bucket(batch, alloc, keys, pairs, num_nodes, config):
                for i in range(3))
 
 
-def route(batch, alloc, keys, sizes, live, config, workers: int = 1):
+def route(batch, alloc, keys, sizes, live, config, workers: int = 1,
+          full_chunks: bool = False):
   """Routes and open-path lengths of every live agent's cluster.
 
   Buckets run on worker threads, largest first: XLA compiles and runs one
   bucket while another is being compiled, and the small vectorised programs
   of different node_buckets share the cores. Each cluster's result depends only on
   its own inputs and key, so the schedule never changes a route.
+  With ``full_chunks`` every chunk of a node bucket is padded to the
+  solver's whole chunk (`TSPConfig.chunk` rows), not a short last chunk to
+  a power of two: the TSP programs then have one shape per node bucket
+  whatever the number of clusters, so the calls of a mission study (a
+  first plan, then re-plans of a few scenarios) compile each bucket once.
+  Padding clusters are blank (pairs (-1, -1)): the routes are the same.
 
   Args:
     batch: the batched `Scenario`.
@@ -197,6 +207,7 @@ def route(batch, alloc, keys, sizes, live, config, workers: int = 1):
     live: (B, K) numpy bool, the agents to route.
     config: planner settings.
     workers: threads running node buckets side by side (1: in turn).
+    full_chunks: pad every chunk to the solver's chunk rows.
 
   Returns:
     routes (B, K, R) int32 with -1 padding, forward and reverse open-path
@@ -216,7 +227,8 @@ def route(batch, alloc, keys, sizes, live, config, workers: int = 1):
     pairs = pairs[np.argsort(-sizes[pairs[:, 0], pairs[:, 1]], kind="stable")]
     jobs.append((num_nodes, pairs))
   workers = min(len(jobs), workers)
-  run = lambda job: _solve_bucket(batch, alloc, keys, job[1], job[0], config)
+  run = lambda job: _solve_bucket(batch, alloc, keys, job[1], job[0], config,
+                                  full_chunks)
   if workers > 1:
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
       results = list(pool.map(run, jobs))
