@@ -310,12 +310,11 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
                  config, full: bool, kick: bool = True):
   """`_order` of one round at the capacity of its longest route (`_capacity`).
 
-  ``kick``: whether routes of more than `order.KICK_FROM` points are kicked
-  (`_kicks_in`).
-
   Where that capacity is at most `GROUPED_UP_TO` and the start is not the
   GA's, the routes are ordered in groups of like length instead
   (`_reorder_grouped`, then `_order_done`): the same routes and lengths.
+  ``kick``: whether routes of more than `order.KICK_FROM` points are kicked
+  (`_kicks_in`).
 
   Returns:
     As `_order`.
