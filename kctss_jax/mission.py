@@ -398,8 +398,8 @@ def simulate_core(batch: Scenario, keys, fail, target_rc=None, updates=None,
   # window of the batch's largest FoV, whole TSP chunks.
   floors = {"plan": planner.ShapeFloors(), "detours": 8}
   if config.replan_ladder:
-    radius = int(np.ceil(np.max(np.where(mask_np, fov_cells, 0.0)) / 2.0))
-    floors["plan"] = planner.ShapeFloors(radius=radius, full_chunks=True)
+    floors["plan"] = planner.ShapeFloors(
+        radius=planner.selection_radius(batch, mask_np), full_chunks=True)
   replan = functools.partial(_replan, sx=sx, plan_keys=plan_keys,
                              replans=replans, config=config, batch_size=b,
                              stats=stats, tsp_workers=tsp_workers, floors=floors)

@@ -82,6 +82,13 @@ class ShapeFloors(NamedTuple):
                          route=max(self.route, plan_.routes.shape[2]))
 
 
+def selection_radius(batch: Scenario, live) -> int:
+  """Radius in cells of path selection's window: half the largest FoV of the
+  (B, K) numpy bool ``live`` agents of a batched `Scenario`, rounded up."""
+  fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
+  return int(np.ceil(np.max(np.where(live, fov_cells, 0.0)) / 2.0))
+
+
 def default_tsp_workers() -> int:
   """Threads that compile and run the TSP buckets side by side: up to 4."""
   return max(1, min(4, os.cpu_count() or 1))
@@ -140,9 +147,7 @@ def plan_core(batch: Scenario, keys: chex.Array, eta=None, *,
                     ((0, 0), (0, 0), (0, floors.route - routes.shape[2])),
                     constant_values=-1)
 
-  fov_cells = np.asarray(batch.fov_m) / np.asarray(batch.cell_size)[:, None]
-  max_radius = int(np.ceil(np.max(np.where(live, fov_cells, 0)) / 2.0))
-  max_radius = max(max_radius, floors.radius)
+  max_radius = max(selection_radius(batch, live), floors.radius)
   # Host arrays go to the device as they are (jnp.asarray compiles a copy).
   routes, fwd, rev = (jax.device_put(x) if isinstance(x, np.ndarray) else x
                       for x in (routes, fwd, rev))

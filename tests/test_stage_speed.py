@@ -306,7 +306,7 @@ def test_grouped_ordering_equals_one_call_at_the_full_capacity(
   config = routing.RoutingConfig(objective="path", tsp_capacity=limit)
   cap = team._capacity(routes, config)
   monkeypatch.setattr(team, "ORDER_GROUP", group)
-  _, width, _ = team._groups(np.asarray(routes), cap)
+  _, width = team._groups(np.asarray(routes), cap)
   # Several rungs are used, and (with the limit) some routes do not fit.
   assert len(set(width.tolist())) >= 3
   if limit is not None:

@@ -203,7 +203,7 @@ def balance(cost: jax.Array, pmask: jax.Array, amask: jax.Array,
     first = jnp.max(jnp.where(pmask, margin, -jnp.inf))
     last = jnp.min(jnp.where(pmask, margin, jnp.inf))
     before, at = adjacent_order_stats(jnp.where(pmask, -margin, jnp.inf),
-                                      jnp.clip(t - 1, 0, num - 2))
+                                      jnp.clip(t - 1, 0, max(num - 2, 0)))
     at = jnp.where(t <= 0, before, at)        # both entry 0 of the order
     hi = jnp.where(t > 0, -before, 0.0)
     lo = jnp.where(t < n, -at, 0.0)

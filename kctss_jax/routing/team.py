@@ -361,7 +361,7 @@ def _groups(host: np.ndarray, cap: int):
     rank (G, group) int32 rows of the flat (B * S * K) routes, by point
     count (stable; the last group padded with the longest route); width
     (G,) int32 the `_rung` of each group's longest route (of at most
-    ``cap`` points), at most N; the widest of them, W.
+    ``cap`` points), at most N.
   """
   n = host.shape[-1]
   count = np.sum(host >= 0, axis=-1).reshape(-1)
@@ -372,7 +372,7 @@ def _groups(host: np.ndarray, cap: int):
   rank = rank.reshape(-1, group)
   longest = np.minimum(count[rank].max(axis=1), cap)
   width = np.asarray([min(_rung(int(z)), n) for z in longest], np.int32)
-  return rank, width, min(n, GROUPED_UP_TO)
+  return rank, width
 
 
 def _reorder_grouped(dist, routes, config, cap: int, host=None):
@@ -400,10 +400,14 @@ def _reorder_grouped(dist, routes, config, cap: int, host=None):
 
   Returns:
     rank (G, group) int32 rows of the flat routes; moved (G, group, W)
-    int32 their routes ordered (W as `_groups`); length (G, group).
+    int32 their routes ordered (W = min(N, `GROUPED_UP_TO`)); length
+    (G, group).
   """
   host = np.asarray(routes) if host is None else host
-  rank, width, widest = _groups(host, cap)
+  rank, width = _groups(host, cap)
+  # One width W for the ordered groups of every call, so the rung programs
+  # do not depend on the call's capacity.
+  widest = min(routes.shape[-1], GROUPED_UP_TO)
   moved = _put_like(np.zeros(rank.shape + (widest,), np.int32), dist)
   length = _put_like(np.zeros(rank.shape, np.float32), dist)
   rungs = sorted(set(width.tolist()))
