@@ -123,6 +123,34 @@ def test_take_rows_and_pad_results_pad_explicitly():
   assert (a.waypoint_mask[:, 2:] == 0).all() and b.routes is p2.routes
 
 
+def test_take_rows_and_batch_keys_equal_plain_indexing_and_split():
+  rng = np.random.default_rng(3)
+  tree = dict(f=jnp.asarray(rng.random((5, 3, 2), dtype=np.float32)),
+              i=jnp.arange(10, dtype=jnp.int32).reshape(5, 2),
+              b=jnp.asarray(rng.random(5) < 0.5), n=rng.random((5, 4)),
+              k=jax.random.split(jax.random.key(7), 5),
+              r=jax.random.split(jax.random.key(7, impl="rbg"), 5))
+  for start, stop, size in ((0, 5, None), (1, 4, None), (2, 5, 6), (4, 5, 2)):
+    out = parallel.take_rows(tree, start, stop, size)
+    idx = np.minimum(np.arange(start, start + (size or stop - start)), stop - 1)
+    for name in ("f", "i", "b", "n"):
+      np.testing.assert_array_equal(np.asarray(out[name]), np.asarray(tree[name])[idx])
+      assert out[name].dtype == tree[name].dtype
+    for name in ("k", "r"):
+      assert jax.random.key_impl(out[name]) == jax.random.key_impl(tree[name])
+      np.testing.assert_array_equal(jax.random.key_data(out[name]),
+                                    np.asarray(jax.random.key_data(tree[name]))[idx])
+  assert parallel.take_rows(tree, 0, 5)["f"] is tree["f"]       # whole: untouched
+  for impl in ("threefry2x32", "rbg"):
+    key = jax.random.key(11, impl=impl)
+    for count in (1, 4, 9):
+      np.testing.assert_array_equal(
+          jax.random.key_data(parallel.batch_keys(key, count)),
+          jax.random.key_data(jax.random.split(key, count)))
+  raw = jax.random.PRNGKey(5)
+  np.testing.assert_array_equal(parallel.batch_keys(raw, 3), jax.random.split(raw, 3))
+
+
 def test_bad_devices_chunks_and_processes(monkeypatch):
   local = len(jax.local_devices())
   for bad, message in ((0, "devices: expected 1 to"), (local + 1, "devices: expected 1 to"),

@@ -5,13 +5,19 @@ and nothing else: the trees can be scenarios, plans or mission results.
 """
 from __future__ import annotations
 
+import functools
 from typing import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from kctss_jax import programs
 from kctss_jax.errors import fail
+
+# Key implementations `batch_keys` splits through a stored program (JAX's
+# own, known by name); any other is split by `jax.random.split` directly.
+_NAMED_IMPLS = ("threefry2x32", "rbg", "unsafe_rbg")
 
 
 def batch_size_of(tree) -> int:
@@ -39,10 +45,23 @@ def batch_keys(key, batch_size: int) -> jax.Array:
   typed = jnp.issubdtype(key.dtype, jax.dtypes.prng_key)
   single_ndim = 0 if typed else 1
   if key.ndim == single_ndim:
-    return jax.random.split(key, batch_size)
+    impl = str(jax.random.key_impl(key)) if typed else None
+    if impl not in _NAMED_IMPLS:
+      return jax.random.split(key, batch_size)
+    # The same keys as `jax.random.split`, from a stored program: a new
+    # process reads it instead of compiling JAX's split again.
+    data = _split_data(jax.random.key_data(key), batch_size, impl)
+    return jax.random.wrap_key_data(data, impl=impl)
   if key.ndim != single_ndim + 1 or key.shape[0] != batch_size:
     fail("key", f"expected one key or {batch_size} keys, got shape {key.shape}")
   return key
+
+
+@functools.partial(programs.stored_jit, static_argnames=("count", "impl"))
+def _split_data(data, count: int, impl: str) -> jax.Array:
+  """(count, ...) uint32 key data of `jax.random.split` of one key's data."""
+  return jax.random.key_data(jax.random.split(
+      jax.random.wrap_key_data(data, impl=impl), count))
 
 
 def is_single_key(key) -> bool:
@@ -67,14 +86,29 @@ def take_rows(tree, start: int, stop: int, size: int | None = None):
   n = stop - start
   size = n if size is None else size
   idx = np.minimum(np.arange(start, start + size), stop - 1)
+  leaves, treedef = jax.tree_util.tree_flatten(tree)
+  out = [x if isinstance(x, jax.Array) else np.asarray(x)[idx] for x in leaves]
+  picked = [i for i, x in enumerate(leaves) if isinstance(x, jax.Array)
+            and not (size == n and not start and stop == x.shape[0])]
+  if picked:
+    # Every device leaf in one program (eager indexing compiles one per
+    # leaf shape, tens of milliseconds each in every new process); key
+    # arrays travel as their raw data.
+    impls = [jax.random.key_impl(leaves[i])
+             if jnp.issubdtype(leaves[i].dtype, jax.dtypes.prng_key) else None
+             for i in picked]
+    data = [leaves[i] if impl is None else jax.random.key_data(leaves[i])
+            for i, impl in zip(picked, impls)]
+    taken = _gather_rows(data, jnp.asarray(idx, jnp.int32))
+    for i, impl, x in zip(picked, impls, taken):
+      out[i] = x if impl is None else jax.random.wrap_key_data(x, impl=impl)
+  return jax.tree_util.tree_unflatten(treedef, out)
 
-  def one(x):
-    if isinstance(x, jax.Array):
-      whole = size == n and not start and stop == x.shape[0]
-      return x if whole else x[jnp.asarray(idx)]
-    return np.asarray(x)[idx]
 
-  return jax.tree_util.tree_map(one, tree)
+@programs.stored_jit
+def _gather_rows(leaves, idx):
+  """Rows ``idx`` (S,) of every array in the list ``leaves``."""
+  return [x[idx] for x in leaves]
 
 
 def padded_size(num_rows: int, num_devices: int) -> int:

@@ -30,11 +30,17 @@ import jax
 import jax.numpy as jnp
 
 _INF = jnp.inf
+# Points whose neighbour lists `neighbours` selects at once.
+NEIGHBOUR_BLOCK = 256
 
 
 def neighbours(dist: jax.Array, pmask: jax.Array, amask: jax.Array,
                count: int) -> jax.Array:
   """Nearest valid nodes (starts or points) of every point.
+
+  Rows in blocks of `NEIGHBOUR_BLOCK` points: each row's list depends on
+  that row alone, and the masked copy that the selection needs is one
+  block's, not the whole (N, V) matrix's.
 
   Args:
     dist: (V, V) travel, starts first.
@@ -47,11 +53,26 @@ def neighbours(dist: jax.Array, pmask: jax.Array, amask: jax.Array,
   """
   k, n = amask.shape[0], pmask.shape[0]
   valid = jnp.concatenate([amask, pmask])
-  rows = dist[k:]
-  allowed = valid[None, :] & (jnp.arange(k + n)[None, :] != (k + jnp.arange(n))[:, None])
   count = min(count, k + n - 1)
-  neg, idx = jax.lax.top_k(jnp.where(allowed, -rows, -_INF), count)
-  return jnp.where(jnp.isfinite(neg), idx, -1).astype(jnp.int32)
+  node = jnp.arange(k + n)
+  block = min(n, NEIGHBOUR_BLOCK)
+  if block == 0:
+    return jnp.zeros((0, count), jnp.int32)
+
+  def rows(first):
+    # Points first .. first + block - 1 (the last block overlaps the one
+    # before it where the block does not divide N: same lists twice).
+    sub = jax.lax.dynamic_slice_in_dim(dist, k + first, block)
+    point = first + jnp.arange(block)
+    allowed = valid[None, :] & (node[None, :] != (k + point)[:, None])
+    neg, idx = jax.lax.top_k(jnp.where(allowed, -sub, -_INF), count)
+    return jnp.where(jnp.isfinite(neg), idx, -1).astype(jnp.int32)
+
+  firsts = jnp.minimum(jnp.arange(0, n, block), n - block)
+  lists = jax.lax.map(rows, firsts)                    # (blocks, block, count)
+  point = (firsts[:, None] + jnp.arange(block)[None, :]).reshape(-1)
+  return jnp.zeros((n, count), jnp.int32).at[point].set(
+      lists.reshape(-1, count))
 
 
 def _hop(dist, objective: str, x, y, b):

@@ -215,7 +215,9 @@ def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
   hold anything (NaN included) and never enter a cost or a seed.
 
   Returns:
-    inst: (pts, st, sp, pm, am, dist, porder, aorder), batched; nbr (B, N, M);
+    inst: (pts, st, sp, pm, am, dist, porder, aorder), batched, dist None
+      where ``compact`` and ``ready`` with float32 travel (it is
+      ``travel_m`` itself); nbr (B, N, M);
     routes (B, S, K, N) int32 starts in compact indices (`construct.assign`).
   """
   k = starts_xy.shape[1]
@@ -239,6 +241,10 @@ def _begin(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
 
   routes = jax.vmap(start)(pts, pm, st, sp, am, keys,
                            None if travel_m is None else dist)
+  if compact and ready and travel_m.dtype == jnp.float32:
+    # The travel exactly as given: `_run` passes the caller's array on
+    # instead of a copy of it made here (one (B, V, V) matrix less).
+    inst = inst[:5] + (None,) + inst[6:]
   return inst, nbr, routes
 
 
@@ -649,6 +655,8 @@ def _run(points_xy, starts_xy, speed_mps, keys, point_mask, agent_mask,
   inst, nbr, routes = _begin(points_xy, starts_xy, speed_mps, keys,
                              point_mask, agent_mask, travel_m, config,
                              compact, ready)
+  if inst[5] is None:
+    inst = inst[:5] + (jnp.asarray(travel_m),) + inst[6:]
   # Straight-line travel is symmetric bit for bit ((a - b)^2 = (b - a)^2).
   return _teams(inst, nbr, routes, keys, speed_mps, agent_mask, config,
                 travel_m is None or ready)
