@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 
 _INF = jnp.inf
-# Points whose neighbour lists `neighbours` selects at once.
+# Most points whose neighbour lists `neighbours` selects at once.
 NEIGHBOUR_BLOCK = 256
 
 
@@ -55,7 +55,8 @@ def neighbours(dist: jax.Array, pmask: jax.Array, amask: jax.Array,
   valid = jnp.concatenate([amask, pmask])
   count = min(count, k + n - 1)
   node = jnp.arange(k + n)
-  block = min(n, NEIGHBOUR_BLOCK)
+  # Blocks of at most NEIGHBOUR_BLOCK nodes, as even as they divide N.
+  block = -(-n // max(-(-n // NEIGHBOUR_BLOCK), 1))
   if block == 0:
     return jnp.zeros((0, count), jnp.int32)
 
@@ -72,7 +73,7 @@ def neighbours(dist: jax.Array, pmask: jax.Array, amask: jax.Array,
   lists = jax.lax.map(rows, firsts)                    # (blocks, block, count)
   point = (firsts[:, None] + jnp.arange(block)[None, :]).reshape(-1)
   return jnp.zeros((n, count), jnp.int32).at[point].set(
-      lists.reshape(-1, count))
+      lists.reshape(point.shape[0], count))
 
 
 def _hop(dist, objective: str, x, y, b):
