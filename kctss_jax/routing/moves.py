@@ -38,7 +38,7 @@ def neighbours(dist: jax.Array, pmask: jax.Array, amask: jax.Array,
                count: int) -> jax.Array:
   """Nearest valid nodes (starts or points) of every point.
 
-  Rows in blocks of `NEIGHBOUR_BLOCK` points: each row's list depends on
+  Rows in blocks of at most `NEIGHBOUR_BLOCK` points: each row's list depends on
   that row alone, and the masked copy that the selection needs is one
   block's, not the whole (N, V) matrix's.
 
