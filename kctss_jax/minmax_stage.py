@@ -53,11 +53,12 @@ TRAVEL_RELAX_ROUNDS = 0
 # Scenarios whose travel is built side by side (vmapped): as many as keep
 # one (V, V) matrix per scenario under this many entries in all; the rest
 # of the batch follows in further such chunks, one call of the same
-# program each (the last one padded with copies of its last scenario). On
-# bench_plan's 16 scenarios (V = 1842, chunks of 4) the calls took 0.47x
-# the time of one `lax.map(batch_size=4)` over the batch, with the same
-# matrices.
-TRAVEL_CHUNK_ENTRIES = 1 << 24
+# program each, written in place into the batch's matrix. On bench_plan's
+# 16 scenarios (V = 1842) calls of 4 scenarios took 0.47x the time of one
+# `lax.map(batch_size=4)` over the batch, and calls of one scenario (this
+# limit) 0.82-0.87x that of calls of 4 (1.59-1.70 s against 1.94-1.95 s),
+# with the same matrices and a quarter of the temporaries.
+TRAVEL_CHUNK_ENTRIES = 1 << 22
 
 # The planner runs the stage (travel, core, lengths) on chunks of scenarios
 # whose travel matrices hold at most this many entries in all (256 MiB of
@@ -156,13 +157,30 @@ def travel(batch, alloc, max_los_cells: int,
   chunk = max(1, min(b, TRAVEL_CHUNK_ENTRIES // (v * v)))
   if method == "all_pairs" or chunk >= b:
     return _travel(batch, alloc, max_los_cells, method)
-  pieces = []
+  # Each chunk goes into the batch's matrix in place (its buffer donated),
+  # so the chunks are never held beside a concatenation of them; the last
+  # chunk ends at the batch's end (rows it shares with the one before are
+  # built twice, alike).
+  out = None
   for lo in range(0, b, chunk):
-    rows = min(chunk, b - lo)
-    sub = parallel.take_rows((batch, alloc), lo, lo + rows, chunk)
-    piece = _travel(*sub, max_los_cells, method)
-    pieces.append(piece if rows == chunk else piece[:rows])
-  return jnp.concatenate(pieces)
+    lo = min(lo, b - chunk)
+    piece = _travel(*parallel.take_rows((batch, alloc), lo, lo + chunk),
+                    max_los_cells, method)
+    out = _first_rows(piece, b) if out is None else _put_rows(out, piece, lo)
+  return out
+
+
+@functools.partial(jax.jit, static_argnames=("rows",))
+def _first_rows(piece, rows: int):
+  """(rows, ...) zeros with ``piece`` (C, ...) in its first C rows."""
+  out = jnp.zeros((rows,) + piece.shape[1:], piece.dtype)
+  return jax.lax.dynamic_update_slice_in_dim(out, piece, 0, axis=0)
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _put_rows(out, piece, lo):
+  """``out`` with ``piece`` (C, ...) in rows lo .. lo + C - 1, in place."""
+  return jax.lax.dynamic_update_slice_in_dim(out, piece, lo, axis=0)
 
 
 @functools.partial(programs.stored_jit, static_argnames=("max_los_cells", "method"))

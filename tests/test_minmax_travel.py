@@ -111,6 +111,18 @@ def test_travel_is_the_same_at_any_waypoint_width():
   assert (wide[:, v:] == 0).all()
 
 
+def test_travel_in_chunks_equals_one_call(monkeypatch):
+  # Chunks of two scenarios over three: the last one overlaps the first.
+  batch = kctss_jax.stack([_scenario(seed) for seed in (1, 2, 3)])
+  alloc = _alloc(batch)
+  whole = np.asarray(minmax_stage.travel(batch, alloc, CONFIG.max_los_cells))
+  v = whole.shape[1]
+  for per_call in (1, 2):
+    monkeypatch.setattr(minmax_stage, "TRAVEL_CHUNK_ENTRIES", per_call * v * v)
+    got = np.asarray(minmax_stage.travel(batch, alloc, CONFIG.max_los_cells))
+    np.testing.assert_array_equal(got, whole)
+
+
 def test_travel_method_is_checked():
   batch = kctss_jax.stack([_scenario(1)])
   with pytest.raises(ValueError, match="method.*'dense'"):
