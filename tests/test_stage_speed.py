@@ -13,9 +13,10 @@
 * Large instances run their moves one instance at a time
   (`team.SEQUENTIAL_NODES`): the routes of the batch vmapped whole.
 * `team._order_round` orders routes of like length in groups, each at its
-  own capacity by one program per rung (`team._reorder_grouped`): the
-  routes and lengths of one call of `order.reorder` per restart at the full
-  capacity.
+  own capacity by one program per rung (`team._reorder_grouped`, and
+  `team._reorder_long` with the kicks for routes over `team.GROUPED_UP_TO`
+  points): the routes and lengths of one call of `order.reorder` per
+  restart at the full capacity.
 """
 import functools
 
@@ -326,3 +327,50 @@ def test_grouped_ordering_equals_one_call_at_the_full_capacity(
   np.testing.assert_array_equal(got[1], want[1])
   # Not a trivial pass: the ordering changed some routes.
   assert not np.array_equal(got[0], np.asarray(routes))
+
+
+@pytest.mark.parametrize("limit", [None, 300])
+def test_grouped_ordering_of_long_routes_equals_one_call_at_the_full_capacity(
+    monkeypatch, limit):
+  # Routes over `team.GROUPED_UP_TO` points (kicked) beside short ones, in
+  # groups of two at most (one group short), and with a capacity one of
+  # them does not fit: the routes and lengths of `order.reorder` at the
+  # call's capacity, the kicks drawn from the same keys.
+  b, s, k = 2, 1, 3
+  sizes = np.array([[40, 260, 330], [280, 0, 120]])
+  n = int(sizes.sum(axis=1).max())
+  pts, starts, speed, pmask, amask, travel = _instances(12, b=b, k=k, n=n)
+  routes = np.full((b, s, k, n), -1, np.int32)
+  rng = np.random.default_rng(4)
+  for i in range(b):
+    pts_i = rng.permutation(n)
+    cut = np.concatenate([[0], np.cumsum(sizes[i])])
+    for a in range(k):
+      routes[i, 0, a, :sizes[i, a]] = pts_i[cut[a]:cut[a + 1]]
+  routes = jnp.asarray(routes)
+  config = routing.RoutingConfig(objective="path", tsp_capacity=limit)
+  cap = team._capacity(routes, config)
+  assert cap > team.GROUPED_UP_TO
+  monkeypatch.setattr(team, "LONG_GROUP_ENTRIES", 2 * (cap + 1) ** 2)
+  _, spans = team._long_spans(np.asarray(routes), cap)
+  fitting = int(((sizes > team.GROUPED_UP_TO) & (sizes <= cap)).sum())
+  assert [sp[3] for sp in spans] == [2] and spans[0][2] - spans[0][1] == fitting
+  inst_keys = jax.random.split(jax.random.key(2), b)
+  keys = team._keys(inst_keys, s, k, 1)
+  dist = jnp.asarray(travel)
+  none = np.full((b, s, k), np.inf, np.float32)
+  got = jax.device_get(team._order_round(
+      dist, routes, inst_keys, 1, routes, none, jnp.ones((b, k)),
+      jnp.ones((b, k), bool), config, False, True))
+  whole = jax.jit(lambda d, r, kk: jax.vmap(
+      lambda rr, kr: order.reorder(d, rr, kr, config, cap, False, True),
+      in_axes=(1, 1), out_axes=(1, 1))(r, kk))
+  want = jax.device_get(whole(dist, routes, keys))
+  np.testing.assert_array_equal(got[0], want[0])
+  np.testing.assert_array_equal(got[1], want[1])
+  long = sizes > team.GROUPED_UP_TO
+  changed = np.any(got[0][:, 0] != np.asarray(routes)[:, 0], axis=-1)
+  # Every long route that fits was re-ordered; one that does not kept its order.
+  assert changed[long & (sizes <= cap)].all()
+  if limit is not None:
+    assert not changed[sizes > cap].any()

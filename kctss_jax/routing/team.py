@@ -34,6 +34,16 @@ SEQUENTIAL_NODES = 512
 GROUPED_UP_TO = 255
 ORDER_GROUP = 64
 MIN_RUNG = 15
+# Longer routes (up to the call's capacity) are ordered in groups of like
+# length too (`_reorder_long`): each group at the rung of `_capacity`'s
+# ladder that holds its longest route, with the kicks, one program per rung;
+# a group holds at most ORDER_GROUP routes and LONG_GROUP_ENTRIES entries of
+# their (c + 1, c + 1) travel (the kicks run in lock step over a group, so
+# routes of like length are best ordered together). (Ordered together at the
+# call's capacity, every route ran the kicks of the longest one in lock step:
+# on 16 scenarios of 99 x 99 cells and 24 agents, one route of over 255
+# points made the start's ordering 14.6 s of a 16.8 s call.)
+LONG_GROUP_ENTRIES = 1 << 24
 
 
 def _compact(mask: jax.Array) -> jax.Array:
@@ -316,9 +326,10 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
                  config, full: bool, kick: bool = True):
   """`_order` of one round at the capacity of its longest route (`_capacity`).
 
-  Where that capacity is at most `GROUPED_UP_TO` and the start is not the
-  GA's, the routes are ordered in groups of like length instead
-  (`_reorder_grouped`, then `_order_done`): the same routes and lengths.
+  Where the start is not the GA's, the routes are ordered in groups of like
+  length instead (`_reorder_grouped`, those of more than `GROUPED_UP_TO`
+  points by `_reorder_long`, then `_order_done`): the same routes and
+  lengths.
   ``kick``: whether routes of more than `order.KICK_FROM` points are kicked
   (`_kicks_in`).
 
@@ -327,11 +338,14 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
   """
   host = np.asarray(routes)
   cap = _capacity(host, config)
-  if full or min(cap, routes.shape[-1]) > GROUPED_UP_TO:
+  if full:
     return _order(dist, routes, keys, rnd, best, best_len, speed, amask,
                   config, cap, full, kick)
   rank, moved, length = _reorder_grouped(dist, routes, config, cap, host)
-  return _order_done(dist, routes, rank, moved, length,
+  long = None
+  if min(cap, routes.shape[-1]) > GROUPED_UP_TO:
+    long = _reorder_long(dist, routes, keys, rnd, config, cap, kick, host)
+  return _order_done(dist, routes, rank, moved, length, long,
                      _put_like(np.int32(cap), dist), best,
                      _put_like(best_len, dist), speed, amask, config)
 
@@ -365,12 +379,15 @@ def _groups(host: np.ndarray, cap: int):
 
   Returns:
     rank (G, group) int32 rows of the flat (B * S * K) routes, by point
-    count (stable; the last group padded with the longest route); width
-    (G,) int32 the `_rung` of each group's longest route (of at most
-    ``cap`` points), at most N.
+    count (stable; the last group padded with the longest route; routes of
+    more than `GROUPED_UP_TO` points count as empty: `_order_rung` leaves
+    them to `_reorder_long`); width (G,) int32 the `_rung` of each group's
+    longest route (of at most ``cap`` points), at most N.
   """
   n = host.shape[-1]
   count = np.sum(host >= 0, axis=-1).reshape(-1)
+  # Longer routes are `_reorder_long`'s (empty routes here).
+  count = np.where(count > GROUPED_UP_TO, 0, count)
   total = count.size
   group = min(ORDER_GROUP, total)
   rank = np.argsort(count, kind="stable").astype(np.int32)
@@ -445,7 +462,8 @@ def _order_rung(dist, routes, rank, width, moved, length, config, c: int):
 
   def run(rows):
     team_of, agent = rows // (s * k), rows % k
-    head = flat[rows, :c]                                   # (G, c)
+    long = jnp.sum(flat[rows] >= 0, axis=1) > GROUPED_UP_TO  # `_reorder_long`'s
+    head = jnp.where(long[:, None], -1, flat[rows, :c])     # (G, c)
     nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
     on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
     safe = jnp.where(on, nodes, 0)
@@ -466,13 +484,148 @@ def _order_rung(dist, routes, rank, width, moved, length, config, c: int):
   return jax.lax.map(one_group, (rank, width, moved, length))
 
 
+def _long_rung(size: int, cap: int) -> int:
+  """Width of `_reorder_long`'s ordering of routes of ``size`` points.
+
+  One less than a rung of `buckets.pow2_quarters` (as `_capacity`), at most
+  ``cap``.
+  """
+  return min(buckets.pow2_quarters(size + 1) - 1, cap)
+
+
+def _long_spans(host: np.ndarray, cap: int):
+  """The groups of `_reorder_long` (host).
+
+  The routes of more than `GROUPED_UP_TO` and at most ``cap`` points, sorted
+  by point count, are taken a power of two at a time (at most `ORDER_GROUP`,
+  fewer where their travel would pass `LONG_GROUP_ENTRIES`; the last group
+  may be short, padded to its neighbour's size), each group at the
+  `_long_rung` of its longest route; like groups next to each other make one
+  span.
+
+  Args:
+    host: (B, S, K, N) int32 routes.
+    cap: capacity of the call (at most N).
+
+  Returns:
+    rank (T,) int32 rows of the flat (T = B * S * K) routes by point count
+    (stable), and a list of spans (c, lo, hi, group): the routes
+    ``rank[lo:hi]`` in groups of ``group`` (the last one short only at
+    ``hi``), each at width c.
+  """
+  count = np.sum(host >= 0, axis=-1).reshape(-1)
+  rank = np.argsort(count, kind="stable").astype(np.int32)
+  ranked = count[rank]
+  lo = int(np.searchsorted(ranked, GROUPED_UP_TO, side="right"))
+  hi = int(np.searchsorted(ranked, cap, side="right"))
+  spans = []
+  while lo < hi:
+    group = min(ORDER_GROUP, buckets.pow2(hi - lo))
+    c = _long_rung(int(ranked[min(lo + group, hi) - 1]), cap)
+    while group > 1 and group * (c + 1) ** 2 > LONG_GROUP_ENTRIES:
+      group //= 2
+      c = _long_rung(int(ranked[min(lo + group, hi) - 1]), cap)
+    if spans and spans[-1][0] == c and spans[-1][3] > group:
+      group = spans[-1][3]      # the last group: short, in the same program
+    end = min(lo + group, hi)
+    if spans and spans[-1][0] == c and spans[-1][3] == group:
+      spans[-1] = (c, spans[-1][1], end, group)
+    else:
+      spans.append((c, lo, end, group))
+    lo = end
+  return rank, spans
+
+
+def _reorder_long(dist, routes, keys, rnd, config, cap: int, kick: bool,
+                  host=None):
+  """`order.reorder` of the routes of more than `GROUPED_UP_TO` points.
+
+  The routes are sorted by point count and taken in groups (`_long_spans`);
+  a group is ordered at the `_long_rung` of its longest route (one program
+  per rung, `_order_long_rung`), as teams of one route over their own
+  (c + 1, c + 1) travel, with the kicks (``kick``) drawn from the keys `_order` gives the same
+  routes: each such route gets the order and length of `_order` at ``cap``,
+  and its search runs as long as its own group needs.
+
+  Args:
+    dist: (B, V, V) travel; routes (B, S, K, N) int32; keys (B,) the
+      instances' keys; rnd: the round.
+    config: `RoutingConfig`; cap: capacity of the call; a route of more
+      points keeps its order.
+    kick: static; as `order.reorder`'s.
+    host: ``routes`` on the host, where the caller holds them already.
+
+  Returns:
+    (out (T, N) int32, out_len (T,) float32): the flat routes' orders and
+    lengths (only those of the long routes that fit are meaningful).
+  """
+  host = np.asarray(routes) if host is None else host
+  rank, spans = _long_spans(host, cap)
+  total, n = rank.size, routes.shape[-1]
+  out = _put_like(np.full((total, n), -1, np.int32), dist)
+  out_len = _put_like(np.zeros((total,), np.float32), dist)
+  rank = _put_like(rank, dist)
+  for c, lo, hi, group in spans:
+    out, out_len = _order_long_rung(
+        dist, routes, keys, rnd, rank, _put_like(np.int32(lo), dist),
+        _put_like(np.int32(hi), dist), out, out_len, config, c, group, kick)
+  return out, out_len
+
+
+@functools.partial(programs.stored_jit,
+                   static_argnames=("config", "c", "group", "kick"))
+def _order_long_rung(dist, routes, keys, rnd, rank, lo, hi, out, out_len,
+                     config, c: int, group: int, kick: bool):
+  """The routes ``rank[lo:hi]`` of `_reorder_long` ordered at width ``c``.
+
+  Args:
+    dist: (B, V, V); routes (B, S, K, N) int32; keys (B,); rnd: round.
+    rank: (T,) int32 rows of the flat routes; lo, hi: () int32.
+    out: (T, N) int32 and out_len (T,) float32, written in those rows.
+
+  Returns:
+    (out, out_len).
+  """
+  b, s, k, n = routes.shape
+  total = b * s * k
+  flat = routes.reshape(total, n)
+  route_keys = _keys(keys, s, k, rnd).reshape(total)
+
+  def one_group(j, carry):
+    out, out_len = carry
+    at = lo + j * group + jnp.arange(group)
+    ok = at < hi
+    rows = rank[jnp.minimum(at, total - 1)]
+    team_of, agent = rows // (s * k), rows % k
+    head = jnp.where(ok[:, None], flat[rows, :c], -1)       # (group, c)
+    nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
+    on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
+    safe = jnp.where(on, nodes, 0)
+    local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
+    own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
+    ordered, size = order.reorder(local, own[:, None], route_keys[rows][:, None],
+                                  config, c, False, kick)
+    pos = ordered[:, 0]
+    ordered = jnp.where(pos >= 0, jnp.take_along_axis(
+        head, jnp.maximum(pos, 0), axis=1), -1)
+    ordered = jnp.concatenate(
+        [ordered, jnp.full((group, n - c), -1, jnp.int32)], axis=1)
+    dest = jnp.where(ok, rows, total)                       # total: dropped
+    return (out.at[dest].set(ordered, mode="drop"),
+            out_len.at[dest].set(size[:, 0], mode="drop"))
+
+  count = (hi - lo + group - 1) // group
+  return jax.lax.fori_loop(0, count, one_group, (out, out_len))
+
+
 @functools.partial(programs.stored_jit, static_argnames="config")
-def _order_done(dist, routes, rank, moved, length, cap, best, best_len,
+def _order_done(dist, routes, rank, moved, length, long, cap, best, best_len,
                 speed, amask, config):
   """`_reorder_grouped`'s groups back in the routes' places, then `_keep`.
 
-  A route of more than ``cap`` (traced int32) points keeps its order and
-  length. Returns as `_order`.
+  ``long``: None, or `_reorder_long`'s (out, out_len), taken for the routes
+  of more than `GROUPED_UP_TO` points. A route of more than ``cap`` (traced
+  int32) points keeps its order and length. Returns as `_order`.
   """
   b, s, k, n = routes.shape
   total, wide = b * s * k, moved.shape[2]
@@ -485,6 +638,10 @@ def _order_done(dist, routes, rank, moved, length, cap, best, best_len,
   out_len = jnp.zeros((total,), jnp.float32).at[rows].set(length.reshape(-1))
   out = jnp.concatenate([out, jnp.full((total, n - wide), -1, jnp.int32)],
                         axis=1)
+  if long is not None:
+    is_long = count > GROUPED_UP_TO
+    out = jnp.where(is_long[:, None], long[0], out)
+    out_len = jnp.where(is_long, long[1], out_len)
   kept = jax.vmap(jax.vmap(links.lengths, in_axes=(None, 0, None)),
                   in_axes=(0, 0, None))(dist, routes, config.objective)
   fits = count <= cap
