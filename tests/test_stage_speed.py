@@ -295,6 +295,22 @@ def _split_routes(rng, b, s, k, n, counts):
   return routes
 
 
+def _round_and_one_call(travel, routes, inst_keys, config, cap, kick):
+  """`team._order_round` (not the GA's start) of round 1, and one vmapped
+  call of `order.reorder` at the full capacity with the same keys."""
+  b, s, k, _ = routes.shape
+  keys = team._keys(inst_keys, s, k, 1)
+  dist = jnp.asarray(travel)
+  none = np.full((b, s, k), np.inf, np.float32)
+  got = jax.device_get(team._order_round(
+      dist, routes, inst_keys, 1, routes, none, jnp.ones((b, k)),
+      jnp.ones((b, k), bool), config, False, kick))
+  whole = jax.jit(lambda d, r, kk: jax.vmap(
+      lambda rr, kr: order.reorder(d, rr, kr, config, cap, False, kick),
+      in_axes=(1, 1), out_axes=(1, 1))(r, kk))
+  return got, jax.device_get(whole(dist, routes, keys))
+
+
 @pytest.mark.parametrize("group, limit", [(4, None), (5, 40)])
 def test_grouped_ordering_equals_one_call_at_the_full_capacity(
     monkeypatch, group, limit):
@@ -312,30 +328,22 @@ def test_grouped_ordering_equals_one_call_at_the_full_capacity(
   assert len(set(width.tolist())) >= 3
   if limit is not None:
     assert (sizes > cap).any()
-  inst_keys = jax.random.split(jax.random.key(1), b)
-  keys = team._keys(inst_keys, s, k, 1)
-  dist = jnp.asarray(travel)
-  none = np.full((b, s, k), np.inf, np.float32)
-  got = jax.device_get(team._order_round(
-      dist, routes, inst_keys, 1, routes, none, jnp.ones((b, k)),
-      jnp.ones((b, k), bool), config, False))
-  whole = jax.jit(lambda d, r, kk: jax.vmap(
-      lambda rr, kr: order.reorder(d, rr, kr, config, cap, False),
-      in_axes=(1, 1), out_axes=(1, 1))(r, kk))
-  want = jax.device_get(whole(dist, routes, keys))
+  got, want = _round_and_one_call(
+      travel, routes, jax.random.split(jax.random.key(1), b), config, cap,
+      True)
   np.testing.assert_array_equal(got[0], want[0])
   np.testing.assert_array_equal(got[1], want[1])
   # Not a trivial pass: the ordering changed some routes.
   assert not np.array_equal(got[0], np.asarray(routes))
 
 
-@pytest.mark.parametrize("limit", [None, 300])
-def test_grouped_ordering_of_long_routes_equals_one_call_at_the_full_capacity(
-    monkeypatch, limit):
-  # Routes over `team.GROUPED_UP_TO` points (kicked) beside short ones, in
-  # groups of two at most (one group short), and with a capacity one of
-  # them does not fit: the routes and lengths of `order.reorder` at the
-  # call's capacity, the kicks drawn from the same keys.
+@pytest.mark.parametrize("limit, threads", [(None, 1), (None, 2), (300, 2)])
+def test_ordering_of_long_routes_equals_one_call_at_the_full_capacity(
+    monkeypatch, limit, threads):
+  # Routes over `team.GROUPED_UP_TO` points (kicked) beside short ones, on
+  # one or two threads, and with a capacity one of them does not fit: the
+  # routes and lengths of `order.reorder` at the call's capacity, the kicks
+  # drawn from the same keys.
   b, s, k = 2, 1, 3
   sizes = np.array([[40, 260, 330], [280, 0, 120]])
   n = int(sizes.sum(axis=1).max())
@@ -351,21 +359,17 @@ def test_grouped_ordering_of_long_routes_equals_one_call_at_the_full_capacity(
   config = routing.RoutingConfig(objective="path", tsp_capacity=limit)
   cap = team._capacity(routes, config)
   assert cap > team.GROUPED_UP_TO
-  monkeypatch.setattr(team, "LONG_GROUP_ENTRIES", 2 * (cap + 1) ** 2)
-  _, spans = team._long_spans(np.asarray(routes), cap)
-  fitting = int(((sizes > team.GROUPED_UP_TO) & (sizes <= cap)).sum())
-  assert [sp[3] for sp in spans] == [2] and spans[0][2] - spans[0][1] == fitting
-  inst_keys = jax.random.split(jax.random.key(2), b)
-  keys = team._keys(inst_keys, s, k, 1)
-  dist = jnp.asarray(travel)
-  none = np.full((b, s, k), np.inf, np.float32)
-  got = jax.device_get(team._order_round(
-      dist, routes, inst_keys, 1, routes, none, jnp.ones((b, k)),
-      jnp.ones((b, k), bool), config, False, True))
-  whole = jax.jit(lambda d, r, kk: jax.vmap(
-      lambda rr, kr: order.reorder(d, rr, kr, config, cap, False, True),
-      in_axes=(1, 1), out_axes=(1, 1))(r, kk))
-  want = jax.device_get(whole(dist, routes, keys))
+  monkeypatch.setattr(team, "ORDER_THREADS", threads)
+  lanes = team._long_lanes(np.asarray(routes), cap, team.order_threads())
+  fitting = np.flatnonzero(((sizes > team.GROUPED_UP_TO)
+                            & (sizes <= cap)).reshape(-1))
+  # Every long route that fits in exactly one lane, as many lanes as threads.
+  dealt = np.concatenate([rows[:spans[-1][2]] for rows, spans in lanes])
+  assert sorted(dealt.tolist()) == fitting.tolist()
+  assert len(lanes) == min(threads, fitting.size)
+  got, want = _round_and_one_call(
+      travel, routes, jax.random.split(jax.random.key(2), b), config, cap,
+      True)
   np.testing.assert_array_equal(got[0], want[0])
   np.testing.assert_array_equal(got[1], want[1])
   long = sizes > team.GROUPED_UP_TO

@@ -7,6 +7,8 @@ reads the longest route to size the next ordering (`_capacity`).
 from __future__ import annotations
 
 import functools
+import os
+from concurrent import futures
 
 import jax
 import jax.numpy as jnp
@@ -29,21 +31,29 @@ SEQUENTIAL_NODES = 512
 # Orderings of routes of at most GROUPED_UP_TO points (the call's capacity)
 # run on groups of ORDER_GROUP routes of like length (`_reorder_grouped`),
 # each at the `_rung` (at least MIN_RUNG) that holds its longest route, one
-# program per rung; longer ones, and the GA start, order every route at the
-# call's capacity.
+# program per rung; the GA start orders every route at the call's capacity.
 GROUPED_UP_TO = 255
 ORDER_GROUP = 64
 MIN_RUNG = 15
-# Longer routes (up to the call's capacity) are ordered in groups of like
-# length too (`_reorder_long`): each group at the rung of `_capacity`'s
-# ladder that holds its longest route, with the kicks, one program per rung;
-# a group holds at most ORDER_GROUP routes and LONG_GROUP_ENTRIES entries of
-# their (c + 1, c + 1) travel (the kicks run in lock step over a group, so
-# routes of like length are best ordered together). (Ordered together at the
-# call's capacity, every route ran the kicks of the longest one in lock step:
-# on 16 scenarios of 99 x 99 cells and 24 agents, one route of over 255
-# points made the start's ordering 14.6 s of a 16.8 s call.)
-LONG_GROUP_ENTRIES = 1 << 24
+# Longer routes (up to the call's capacity) are ordered one at a time
+# (`_reorder_long`), each at the rung of `_capacity`'s ladder that holds it,
+# with the kicks, one program per rung, the routes dealt to ORDER_THREADS
+# threads (None: `order_threads()`) that run side by side. (Ordered together
+# at the call's capacity, every route ran the kicks of the longest one in
+# lock step: on 16 scenarios of 99 x 99 cells and 24 agents, one route of
+# over 255 points made the start's ordering 14.6 s of a 16.8 s call. On a
+# 10-agent 200 x 200 scenario with routes of 150-1133 points, ordering them
+# in groups of like length took 21.7 s warm, one at a time on 2 threads
+# 8.6 s, in groups of 2 or 4 on 2 threads 9.8 s and 10.9 s, in groups of 4
+# on one thread 21.1 s.)
+ORDER_THREADS = None
+
+
+def order_threads() -> int:
+  """Threads ordering the long routes side by side: the CPUs, up to 4."""
+  if ORDER_THREADS is not None:
+    return max(1, int(ORDER_THREADS))
+  return max(1, min(4, os.cpu_count() or 1))
 
 
 def _compact(mask: jax.Array) -> jax.Array:
@@ -327,9 +337,9 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
   """`_order` of one round at the capacity of its longest route (`_capacity`).
 
   Where the start is not the GA's, the routes are ordered in groups of like
-  length instead (`_reorder_grouped`, those of more than `GROUPED_UP_TO`
-  points by `_reorder_long`, then `_order_done`): the same routes and
-  lengths.
+  length instead (`_reorder_grouped`; those of more than `GROUPED_UP_TO`
+  points one at a time on threads, `_reorder_long`; then `_order_done`):
+  the same routes and lengths.
   ``kick``: whether routes of more than `order.KICK_FROM` points are kicked
   (`_kicks_in`).
 
@@ -342,7 +352,7 @@ def _order_round(dist, routes, keys, rnd, best, best_len, speed, amask,
     return _order(dist, routes, keys, rnd, best, best_len, speed, amask,
                   config, cap, full, kick)
   rank, moved, length = _reorder_grouped(dist, routes, config, cap, host)
-  long = None
+  long = ()
   if min(cap, routes.shape[-1]) > GROUPED_UP_TO:
     long = _reorder_long(dist, routes, keys, rnd, config, cap, kick, host)
   return _order_done(dist, routes, rank, moved, length, long,
@@ -493,59 +503,63 @@ def _long_rung(size: int, cap: int) -> int:
   return min(buckets.pow2_quarters(size + 1) - 1, cap)
 
 
-def _long_spans(host: np.ndarray, cap: int):
-  """The groups of `_reorder_long` (host).
+def _long_lanes(host: np.ndarray, cap: int, threads: int):
+  """The routes of `_reorder_long`, dealt to ``threads`` lanes (host).
 
-  The routes of more than `GROUPED_UP_TO` and at most ``cap`` points, sorted
-  by point count, are taken a power of two at a time (at most `ORDER_GROUP`,
-  fewer where their travel would pass `LONG_GROUP_ENTRIES`; the last group
-  may be short, padded to its neighbour's size), each group at the
-  `_long_rung` of its longest route; like groups next to each other make one
+  The routes of more than `GROUPED_UP_TO` and at most ``cap`` points, each
+  at its `_long_rung`, go to the lanes longest first, each to the lane with
+  the least work so far (work: points times rung, about the kicks' cost);
+  within a lane they are sorted by rung, and the routes of one rung make a
   span.
 
   Args:
     host: (B, S, K, N) int32 routes.
     cap: capacity of the call (at most N).
+    threads: lanes.
 
   Returns:
-    rank (T,) int32 rows of the flat (T = B * S * K) routes by point count
-    (stable), and a list of spans (c, lo, hi, group): the routes
-    ``rank[lo:hi]`` in groups of ``group`` (the last one short only at
-    ``hi``), each at width c.
+    A list of the non-empty lanes, each (rows, spans): rows (T,) int32 the
+    lane's flat (T = B * S * K) route rows first (the rest 0), spans a list
+    of (c, lo, hi): the routes ``rows[lo:hi]`` ordered at width c.
   """
   count = np.sum(host >= 0, axis=-1).reshape(-1)
-  rank = np.argsort(count, kind="stable").astype(np.int32)
-  ranked = count[rank]
-  lo = int(np.searchsorted(ranked, GROUPED_UP_TO, side="right"))
-  hi = int(np.searchsorted(ranked, cap, side="right"))
-  spans = []
-  while lo < hi:
-    group = min(ORDER_GROUP, buckets.pow2(hi - lo))
-    c = _long_rung(int(ranked[min(lo + group, hi) - 1]), cap)
-    while group > 1 and group * (c + 1) ** 2 > LONG_GROUP_ENTRIES:
-      group //= 2
-      c = _long_rung(int(ranked[min(lo + group, hi) - 1]), cap)
-    if spans and spans[-1][0] == c and spans[-1][3] > group:
-      group = spans[-1][3]      # the last group: short, in the same program
-    end = min(lo + group, hi)
-    if spans and spans[-1][0] == c and spans[-1][3] == group:
-      spans[-1] = (c, spans[-1][1], end, group)
-    else:
-      spans.append((c, lo, end, group))
-    lo = end
-  return rank, spans
+  total = count.size
+  long = np.flatnonzero((count > GROUPED_UP_TO) & (count <= cap))
+  long = long[np.argsort(-count[long], kind="stable")]
+  work = [0] * threads
+  lanes = [[] for _ in range(threads)]
+  for row in long:
+    c = _long_rung(int(count[row]), cap)
+    lane = int(np.argmin(work))
+    work[lane] += int(count[row]) * (c + 1)
+    lanes[lane].append((c, int(row)))
+  out = []
+  for jobs in lanes:
+    if not jobs:
+      continue
+    jobs.sort()
+    rows = np.zeros((total,), np.int32)
+    rows[:len(jobs)] = [row for _, row in jobs]
+    spans = []
+    for i, (c, _) in enumerate(jobs):
+      if spans and spans[-1][0] == c:
+        spans[-1] = (c, spans[-1][1], i + 1)
+      else:
+        spans.append((c, i, i + 1))
+    out.append((rows, spans))
+  return out
 
 
 def _reorder_long(dist, routes, keys, rnd, config, cap: int, kick: bool,
                   host=None):
   """`order.reorder` of the routes of more than `GROUPED_UP_TO` points.
 
-  The routes are sorted by point count and taken in groups (`_long_spans`);
-  a group is ordered at the `_long_rung` of its longest route (one program
-  per rung, `_order_long_rung`), as teams of one route over their own
-  (c + 1, c + 1) travel, with the kicks (``kick``) drawn from the keys `_order` gives the same
-  routes: each such route gets the order and length of `_order` at ``cap``,
-  and its search runs as long as its own group needs.
+  Each such route is ordered alone at the `_long_rung` of its count (one
+  program per rung, `_order_long_rung`), as a team of one route over its
+  own (c + 1, c + 1) travel, with the kicks (``kick``) drawn from the key
+  `_order` gives the same route, so it gets the order and length of
+  `_order` at ``cap``; the routes are dealt to `order_threads()` lanes
+  (`_long_lanes`) run side by side, each lane's routes one after another.
 
   Args:
     dist: (B, V, V) travel; routes (B, S, K, N) int32; keys (B,) the
@@ -556,66 +570,69 @@ def _reorder_long(dist, routes, keys, rnd, config, cap: int, kick: bool,
     host: ``routes`` on the host, where the caller holds them already.
 
   Returns:
-    (out (T, N) int32, out_len (T,) float32): the flat routes' orders and
-    lengths (only those of the long routes that fit are meaningful).
+    A tuple of one (out (T, N) int32, out_len (T,) float32) per lane: the
+    orders and lengths of its routes in their flat rows, -1 and 0 in the
+    other rows.
   """
   host = np.asarray(routes) if host is None else host
-  rank, spans = _long_spans(host, cap)
-  total, n = rank.size, routes.shape[-1]
-  out = _put_like(np.full((total, n), -1, np.int32), dist)
-  out_len = _put_like(np.zeros((total,), np.float32), dist)
-  rank = _put_like(rank, dist)
-  for c, lo, hi, group in spans:
-    out, out_len = _order_long_rung(
-        dist, routes, keys, rnd, rank, _put_like(np.int32(lo), dist),
-        _put_like(np.int32(hi), dist), out, out_len, config, c, group, kick)
-  return out, out_len
+  total, n = host[..., 0].size, routes.shape[-1]
+
+  def lane(rows_spans):
+    rows, spans = rows_spans
+    out = _put_like(np.full((total, n), -1, np.int32), dist)
+    out_len = _put_like(np.zeros((total,), np.float32), dist)
+    rows = _put_like(rows, dist)
+    for c, lo, hi in spans:
+      out, out_len = _order_long_rung(
+          dist, routes, keys, rnd, rows, _put_like(np.int32(lo), dist),
+          _put_like(np.int32(hi), dist), out, out_len, config, c, kick)
+    return jax.block_until_ready((out, out_len))
+
+  lanes = _long_lanes(host, cap, order_threads())
+  if len(lanes) <= 1:
+    return tuple(lane(x) for x in lanes)
+  with futures.ThreadPoolExecutor(len(lanes)) as pool:
+    return tuple(pool.map(lane, lanes))
 
 
 @functools.partial(programs.stored_jit,
-                   static_argnames=("config", "c", "group", "kick"))
-def _order_long_rung(dist, routes, keys, rnd, rank, lo, hi, out, out_len,
-                     config, c: int, group: int, kick: bool):
-  """The routes ``rank[lo:hi]`` of `_reorder_long` ordered at width ``c``.
+                   static_argnames=("config", "c", "kick"))
+def _order_long_rung(dist, routes, keys, rnd, rows, lo, hi, out, out_len,
+                     config, c: int, kick: bool):
+  """The routes ``rows[lo:hi]`` of `_reorder_long` ordered at width ``c``,
+  one after another.
 
   Args:
     dist: (B, V, V); routes (B, S, K, N) int32; keys (B,); rnd: round.
-    rank: (T,) int32 rows of the flat routes; lo, hi: () int32.
+    rows: (T,) int32 rows of the flat routes; lo, hi: () int32.
     out: (T, N) int32 and out_len (T,) float32, written in those rows.
 
   Returns:
     (out, out_len).
   """
   b, s, k, n = routes.shape
-  total = b * s * k
-  flat = routes.reshape(total, n)
-  route_keys = _keys(keys, s, k, rnd).reshape(total)
+  flat = routes.reshape(b * s * k, n)
+  route_keys = _keys(keys, s, k, rnd).reshape(b * s * k)
 
-  def one_group(j, carry):
+  def one_route(j, carry):
     out, out_len = carry
-    at = lo + j * group + jnp.arange(group)
-    ok = at < hi
-    rows = rank[jnp.minimum(at, total - 1)]
-    team_of, agent = rows // (s * k), rows % k
-    head = jnp.where(ok[:, None], flat[rows, :c], -1)       # (group, c)
-    nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
-    on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
+    row = rows[j]
+    team_of, agent = row // (s * k), row % k
+    head = flat[row, :c]                                    # (c,)
+    nodes = jnp.concatenate([agent[None], k + head])
+    on = jnp.concatenate([jnp.ones((1,), bool), head >= 0])
     safe = jnp.where(on, nodes, 0)
-    local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
+    local = dist[team_of][safe[:, None], safe[None, :]]     # (c + 1, c + 1)
     own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
-    ordered, size = order.reorder(local, own[:, None], route_keys[rows][:, None],
-                                  config, c, False, kick)
-    pos = ordered[:, 0]
-    ordered = jnp.where(pos >= 0, jnp.take_along_axis(
-        head, jnp.maximum(pos, 0), axis=1), -1)
-    ordered = jnp.concatenate(
-        [ordered, jnp.full((group, n - c), -1, jnp.int32)], axis=1)
-    dest = jnp.where(ok, rows, total)                       # total: dropped
-    return (out.at[dest].set(ordered, mode="drop"),
-            out_len.at[dest].set(size[:, 0], mode="drop"))
+    ordered, size = order.reorder(local[None], own[None, None],
+                                  route_keys[row][None, None], config, c,
+                                  False, kick)
+    pos = ordered[0, 0]
+    ordered = jnp.where(pos >= 0, head[jnp.maximum(pos, 0)], -1)
+    ordered = jnp.concatenate([ordered, jnp.full((n - c,), -1, jnp.int32)])
+    return out.at[row].set(ordered), out_len.at[row].set(size[0, 0])
 
-  count = (hi - lo + group - 1) // group
-  return jax.lax.fori_loop(0, count, one_group, (out, out_len))
+  return jax.lax.fori_loop(lo, hi, one_route, (out, out_len))
 
 
 @functools.partial(programs.stored_jit, static_argnames="config")
@@ -623,9 +640,11 @@ def _order_done(dist, routes, rank, moved, length, long, cap, best, best_len,
                 speed, amask, config):
   """`_reorder_grouped`'s groups back in the routes' places, then `_keep`.
 
-  ``long``: None, or `_reorder_long`'s (out, out_len), taken for the routes
-  of more than `GROUPED_UP_TO` points. A route of more than ``cap`` (traced
-  int32) points keeps its order and length. Returns as `_order`.
+  ``long``: `_reorder_long`'s lanes (a tuple of (out, out_len), maybe
+  empty), taken for the routes of more than `GROUPED_UP_TO` points (each
+  such row is written by one lane; the others hold -1 and 0 there, below
+  any order and length). A route of more than ``cap`` (traced int32) points
+  keeps its order and length. Returns as `_order`.
   """
   b, s, k, n = routes.shape
   total, wide = b * s * k, moved.shape[2]
@@ -638,10 +657,13 @@ def _order_done(dist, routes, rank, moved, length, long, cap, best, best_len,
   out_len = jnp.zeros((total,), jnp.float32).at[rows].set(length.reshape(-1))
   out = jnp.concatenate([out, jnp.full((total, n - wide), -1, jnp.int32)],
                         axis=1)
-  if long is not None:
+  if long:
     is_long = count > GROUPED_UP_TO
-    out = jnp.where(is_long[:, None], long[0], out)
-    out_len = jnp.where(is_long, long[1], out_len)
+    out = jnp.where(is_long[:, None],
+                    functools.reduce(jnp.maximum, [x[0] for x in long]), out)
+    out_len = jnp.where(is_long,
+                        functools.reduce(jnp.maximum, [x[1] for x in long]),
+                        out_len)
   kept = jax.vmap(jax.vmap(links.lengths, in_axes=(None, 0, None)),
                   in_axes=(0, 0, None))(dist, routes, config.objective)
   fits = count <= cap
