@@ -22,6 +22,7 @@ that path selection compares.
 from __future__ import annotations
 
 import functools
+import os
 
 import chex
 import jax
@@ -65,6 +66,16 @@ TRAVEL_CHUNK_ENTRIES = 1 << 22
 # float32; the core holds a few such arrays at once), so its memory follows
 # the chunk, not the batch.
 STAGE_CHUNK_ENTRIES = 1 << 26
+
+# Chunks of the stage run side by side in this many threads (at most the
+# CPUs), each chunk 1 / STAGE_THREADS of the size above, so the chunks in
+# flight hold what one chunk held. The core's rounds wait on the host
+# between programs and its kicks run as loops of small steps: on 2 cores
+# (warm, medians of 3, two runs each, alternating) bench_sequential's two
+# groups took 0.441 / 0.437 s against 0.509 / 0.488 s (53 x 53 maps, 25
+# agents) and 1.49 / 1.75 s against 2.04 / 1.89 s (99 x 99, 24 agents);
+# the `kctss` batch 0.445 / 0.355 s against 0.434 / 0.456 s.
+STAGE_THREADS = 2
 
 # `travel(method="all_pairs")`, the former construction: line of sight for
 # every waypoint pair, closed through this many pivots.
@@ -193,9 +204,19 @@ def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
   return jax.vmap(one)((batch, alloc))
 
 
-def chunk_size(batch: int, nodes: int) -> int:
-  """Scenarios per chunk of the stage: (B, V) -> at most B, at least 1."""
-  return max(1, min(batch, STAGE_CHUNK_ENTRIES // (nodes * nodes)))
+def stage_threads() -> int:
+  """Threads running the stage's chunks: `STAGE_THREADS`, at most the CPUs."""
+  return max(1, min(STAGE_THREADS, os.cpu_count() or 1))
+
+
+def chunk_size(batch: int, nodes: int, threads: int = 1) -> int:
+  """Scenarios per chunk of the stage: (B, V) -> at most B, at least 1.
+
+  With ``threads`` chunks in flight, each is 1 / ``threads`` of the chunk
+  of `STAGE_CHUNK_ENTRIES` (rounded up).
+  """
+  size = max(1, min(batch, STAGE_CHUNK_ENTRIES // (nodes * nodes)))
+  return -(-size // max(1, threads))
 
 
 def routing_config(objective: str) -> routing.RoutingConfig:
@@ -302,4 +323,4 @@ def lengths(dist, routes, agent_mask):
 
 
 __all__ = ["UNREACHABLE_M", "chunk_size", "lengths", "reassign",
-           "routing_config", "solve", "travel"]
+           "routing_config", "solve", "stage_threads", "travel"]

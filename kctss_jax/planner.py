@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import os
+from concurrent import futures
 from typing import NamedTuple
 
 import chex
@@ -161,10 +162,11 @@ def _minmax_routes(batch, cov, alloc, keys, config):
   largest count on a ladder finer than the waypoint capacity
   (`buckets.pow2_quarters`): the valid waypoints come first, every pair
   costs a line-of-sight test, and both are padding-invariant, so the
-  routes are those of the full capacity. Batches whose matrices exceed
-  `minmax_stage.STAGE_CHUNK_ENTRIES` run in chunks of scenarios (the last
-  one padded with copies of the last scenario), each one call of the
-  stage; every scenario's routes depend only on its own inputs and key.
+  routes are those of the full capacity. The batch runs in chunks of
+  scenarios (`minmax_stage.chunk_size`; the last one padded with copies of
+  the last scenario), each one call of the stage, `minmax_stage.
+  stage_threads()` of them side by side; every scenario's routes depend
+  only on its own inputs and key.
 
   Returns the allocation of the core's split and its routes (B, K, R), R
   the longest route's `buckets.pow2_or_half` rung, with their forward and
@@ -178,16 +180,24 @@ def _minmax_routes(batch, cov, alloc, keys, config):
                        mask=_columns(alloc.mask, width),
                        start_dist=_columns(alloc.start_dist, width, axis=2))
   core_config = minmax_stage.routing_config(config.tsp_objective)
-  size = minmax_stage.chunk_size(b, k + width)
-  pieces = []
-  for lo in range(0, b, size):
+  threads = minmax_stage.stage_threads()
+  size = minmax_stage.chunk_size(b, k + width, threads)
+
+  def piece(lo):
     sub_batch, sub_part, sub_keys = parallel.take_rows(
         (batch, part, keys), lo, min(lo + size, b), size)
     dist = minmax_stage.travel(sub_batch, sub_part, config.max_los_cells)
     out, _ = minmax_stage.solve(sub_batch, sub_part, dist, sub_keys, core_config)
     fwd, rev = minmax_stage.lengths(dist, out.routes, sub_batch.agent_mask)
     del dist
-    pieces.append((out.assignment, out.routes, fwd, rev))
+    return jax.block_until_ready((out.assignment, out.routes, fwd, rev))
+
+  starts = range(0, b, size)
+  if len(starts) == 1:
+    pieces = [piece(0)]
+  else:
+    with futures.ThreadPoolExecutor(min(threads, len(starts))) as pool:
+      pieces = list(pool.map(piece, starts))
   assignment, routes, fwd, rev = (
       np.concatenate([np.asarray(p[i]) for p in pieces])[:b] for i in range(4))
   longest = int(np.max(np.sum(routes >= 0, axis=-1)))

@@ -112,15 +112,19 @@ def test_minmax_alone_equals_row_of_padded_batch():
       np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
-def test_minmax_batch_in_chunks_equals_the_whole_batch(monkeypatch):
+@pytest.mark.parametrize("threads", [1, 2])
+def test_minmax_batch_in_chunks_equals_the_whole_batch(monkeypatch, threads):
   scenarios = [_scenario(seed) for seed in (2, 5, 7)]
   batch = kctss_jax.stack(scenarios)
   key = jax.random.key(3)
+  monkeypatch.setattr(minmax_stage, "stage_threads", lambda: 1)
   whole = planner.plan_batch(batch, key, MINMAX)
-  # Room for two scenarios' travel per chunk: chunks of 2, the last padded.
+  # Room for two scenarios' travel per chunk: chunks of 2 (the last padded)
+  # one after another, or chunks of 1 on two threads side by side.
   v = batch.agent_mask.shape[1] + whole.waypoint_mask.shape[1]
   monkeypatch.setattr(minmax_stage, "STAGE_CHUNK_ENTRIES", 2 * v * v)
-  assert minmax_stage.chunk_size(3, v) == 2
+  monkeypatch.setattr(minmax_stage, "stage_threads", lambda: threads)
+  assert minmax_stage.chunk_size(3, v, threads) == 2 // threads
   chunked = planner.plan_batch(batch, key, MINMAX)
   for name, value in whole.items():
     np.testing.assert_array_equal(np.asarray(value), np.asarray(chunked[name]),
