@@ -75,7 +75,13 @@ STAGE_CHUNK_ENTRIES = 1 << 26
 # groups took 0.441 / 0.437 s against 0.509 / 0.488 s (53 x 53 maps, 25
 # agents) and 1.49 / 1.75 s against 2.04 / 1.89 s (99 x 99, 24 agents);
 # the `kctss` batch 0.445 / 0.355 s against 0.434 / 0.456 s.
+# Batches of fewer than STAGE_THREADS_FROM scenarios run their chunks one
+# after another: their chunks would be small and each chunk's routes meet
+# their own rungs of the route ordering, more programs to compile for
+# little to overlap (with every batch of two or more split, the test
+# suite's small batches took it from 371 s to 619 s on 2 cores).
 STAGE_THREADS = 2
+STAGE_THREADS_FROM = 8
 
 # `travel(method="all_pairs")`, the former construction: line of sight for
 # every waypoint pair, closed through this many pivots.
@@ -204,8 +210,13 @@ def _travel(batch, alloc, max_los_cells: int, method: str) -> chex.Array:
   return jax.vmap(one)((batch, alloc))
 
 
-def stage_threads() -> int:
-  """Threads running the stage's chunks: `STAGE_THREADS`, at most the CPUs."""
+def stage_threads(batch: int) -> int:
+  """Threads running the chunks of a batch of ``batch`` scenarios.
+
+  `STAGE_THREADS`, at most the CPUs; 1 below `STAGE_THREADS_FROM` scenarios.
+  """
+  if batch < STAGE_THREADS_FROM:
+    return 1
   return max(1, min(STAGE_THREADS, os.cpu_count() or 1))
 
 

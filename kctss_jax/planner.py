@@ -165,7 +165,7 @@ def _minmax_routes(batch, cov, alloc, keys, config):
   routes are those of the full capacity. The batch runs in chunks of
   scenarios (`minmax_stage.chunk_size`; the last one padded with copies of
   the last scenario), each one call of the stage, `minmax_stage.
-  stage_threads()` of them side by side; every scenario's routes depend
+  stage_threads(B)` of them side by side; every scenario's routes depend
   only on its own inputs and key.
 
   Returns the allocation of the core's split and its routes (B, K, R), R
@@ -180,7 +180,7 @@ def _minmax_routes(batch, cov, alloc, keys, config):
                        mask=_columns(alloc.mask, width),
                        start_dist=_columns(alloc.start_dist, width, axis=2))
   core_config = minmax_stage.routing_config(config.tsp_objective)
-  threads = minmax_stage.stage_threads()
+  threads = minmax_stage.stage_threads(b)
   size = minmax_stage.chunk_size(b, k + width, threads)
 
   def piece(lo):

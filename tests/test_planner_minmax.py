@@ -1,6 +1,7 @@
 """The planner with routing="minmax": split, routes and lengths against numpy,
 the core's guarantee, padding; routing="paper" against the stage composition."""
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -112,18 +113,27 @@ def test_minmax_alone_equals_row_of_padded_batch():
       np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
+def test_small_batches_run_their_chunks_on_one_thread(monkeypatch):
+  monkeypatch.setattr(minmax_stage, "STAGE_THREADS", 2)
+  monkeypatch.setattr(os, "cpu_count", lambda: 2)
+  assert minmax_stage.stage_threads(minmax_stage.STAGE_THREADS_FROM - 1) == 1
+  assert minmax_stage.stage_threads(minmax_stage.STAGE_THREADS_FROM) == 2
+  monkeypatch.setattr(os, "cpu_count", lambda: 1)
+  assert minmax_stage.stage_threads(minmax_stage.STAGE_THREADS_FROM) == 1
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_minmax_batch_in_chunks_equals_the_whole_batch(monkeypatch, threads):
   scenarios = [_scenario(seed) for seed in (2, 5, 7)]
   batch = kctss_jax.stack(scenarios)
   key = jax.random.key(3)
-  monkeypatch.setattr(minmax_stage, "stage_threads", lambda: 1)
+  monkeypatch.setattr(minmax_stage, "stage_threads", lambda b: 1)
   whole = planner.plan_batch(batch, key, MINMAX)
   # Room for two scenarios' travel per chunk: chunks of 2 (the last padded)
   # one after another, or chunks of 1 on two threads side by side.
   v = batch.agent_mask.shape[1] + whole.waypoint_mask.shape[1]
   monkeypatch.setattr(minmax_stage, "STAGE_CHUNK_ENTRIES", 2 * v * v)
-  monkeypatch.setattr(minmax_stage, "stage_threads", lambda: threads)
+  monkeypatch.setattr(minmax_stage, "stage_threads", lambda b: threads)
   assert minmax_stage.chunk_size(3, v, threads) == 2 // threads
   chunked = planner.plan_batch(batch, key, MINMAX)
   for name, value in whole.items():
