@@ -79,7 +79,8 @@ STAGE_CHUNK_ENTRIES = 1 << 26
 # after another: their chunks would be small and each chunk's routes meet
 # their own rungs of the route ordering, more programs to compile for
 # little to overlap (with every batch of two or more split, the test
-# suite's small batches took it from 371 s to 619 s on 2 cores).
+# suite, small batches nearly all, took 619 s against 393 s with this
+# threshold on 2 cores).
 STAGE_THREADS = 2
 STAGE_THREADS_FROM = 8
 

@@ -176,7 +176,6 @@ class StoredFunction:
                 inspect.Parameter.POSITIONAL_ONLY}:
       raise TypeError(f"stored_jit needs named parameters: {self._name}")
     self._runners = {}   # memory key -> (jitted exported call, output treedef)
-    self._jit_seen = set()   # signatures `_call_jitted` has compiled
     self._lock = threading.Lock()
     self._key_locks = {}
     _ALL.add(self)
@@ -186,7 +185,7 @@ class StoredFunction:
       mappings.relieve_if_pending()
     place = folder()
     if place is None:
-      return self._call_jitted(args, kwargs)
+      return self._jitted(*args, **kwargs)
     bound = self._signature.bind(*args, **kwargs)
     bound.apply_defaults()
     static = tuple((n, bound.arguments[n]) for n in self._static)
@@ -211,33 +210,6 @@ class StoredFunction:
     else:
       call = runner.jitted()
     return jax.tree_util.tree_unflatten(runner.out_tree, call(*leaves))
-
-  def _call_jitted(self, args, kwargs):
-    """`jax.jit`'s call, the first one of each signature under a lock.
-
-    Threads that call with the same shapes at once (the planner's chunks
-    and route lanes) then compile the program once: `jax.jit` does not
-    wait for a compilation under way in another thread, it starts its own.
-    """
-    bound = self._signature.bind(*args, **kwargs)
-    bound.apply_defaults()
-    static = tuple((n, bound.arguments[n]) for n in self._static)
-    dynamic = {n: v for n, v in bound.arguments.items() if n not in self._static}
-    leaves, in_tree = jax.tree_util.tree_flatten(dynamic)
-    if any(isinstance(x, jax.core.Tracer) for x in leaves):
-      return self._jitted(*args, **kwargs)
-    try:
-      key = (in_tree, tuple(_spec_text(_spec(x)) for x in leaves), repr(static))
-    except TypeError:  # a leaf JAX cannot type: let jit report it
-      return self._jitted(*args, **kwargs)
-    if key in self._jit_seen:
-      return self._jitted(*args, **kwargs)
-    with self._lock:
-      lock = self._key_locks.setdefault(("jit", key), threading.Lock())
-    with lock:
-      out = self._jitted(*args, **kwargs)
-      self._jit_seen.add(key)
-    return out
 
   def _runner(self, place, mem_key, specs, in_tree, static):
     with self._lock:
@@ -299,7 +271,6 @@ def forget() -> None:
   for stored in list(_ALL):
     with stored._lock:  # pylint: disable=protected-access
       stored._runners.clear()  # pylint: disable=protected-access
-      stored._jit_seen.clear()  # pylint: disable=protected-access
 
 
 mappings.on_relieve(forget)
