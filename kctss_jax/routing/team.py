@@ -451,6 +451,36 @@ def _reorder_grouped(dist, routes, config, cap: int, host=None):
   return rank, moved, length
 
 
+def _order_heads(dist, head, rows, s: int, k: int, keys, config,
+                 kick: bool):
+  """Routes ordered alone, each as a team of one route over its own travel.
+
+  Args:
+    dist: (B, V, V) travel.
+    head: (G, c) int32 the routes' points in order, -1 padded (or blanked).
+    rows: (G,) int32 their rows among the flat (B * S * K) routes.
+    s, k: restarts and agents per instance (static).
+    keys: (G, 1) keys of the kicks, or None (routes of at most
+      `order.KICK_FROM` points draw none).
+    config: `RoutingConfig`; kick: static, as `order.reorder`'s.
+
+  Returns:
+    ordered (G, c) int32 point indices, -1 padded; length (G,) float32.
+  """
+  g, c = head.shape
+  team_of, agent = rows // (s * k), rows % k
+  nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
+  on = jnp.concatenate([jnp.ones((g, 1), bool), head >= 0], axis=1)
+  safe = jnp.where(on, nodes, 0)
+  local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
+  own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
+  out, size = order.reorder(local, own[:, None], keys, config, c, False, kick)
+  pos = out[:, 0]
+  ordered = jnp.where(pos >= 0, jnp.take_along_axis(
+      head, jnp.maximum(pos, 0), axis=1), -1)
+  return ordered, size[:, 0]
+
+
 @functools.partial(programs.stored_jit, static_argnames=("config", "c"))
 def _order_rung(dist, routes, rank, width, moved, length, config, c: int):
   """The groups of width ``c`` of `_reorder_grouped` ordered; the others as given.
@@ -471,21 +501,13 @@ def _order_rung(dist, routes, rank, width, moved, length, config, c: int):
   group, wide = rank.shape[1], moved.shape[2]
 
   def run(rows):
-    team_of, agent = rows // (s * k), rows % k
-    long = jnp.sum(flat[rows] >= 0, axis=1) > GROUPED_UP_TO  # `_reorder_long`'s
-    head = jnp.where(long[:, None], -1, flat[rows, :c])     # (G, c)
-    nodes = jnp.concatenate([agent[:, None], k + head], axis=1)
-    on = jnp.concatenate([jnp.ones((group, 1), bool), head >= 0], axis=1)
-    safe = jnp.where(on, nodes, 0)
-    local = dist[team_of[:, None, None], safe[:, :, None], safe[:, None, :]]
-    own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
-    out, size = order.reorder(local, own[:, None], None, config, c, False)
-    pos = out[:, 0]
-    out = jnp.where(pos >= 0, jnp.take_along_axis(
-        head, jnp.maximum(pos, 0), axis=1), -1)
+    head = flat[rows, :c]                                   # (G, c)
+    if n > GROUPED_UP_TO:   # `_reorder_long`'s routes (-1 padded) left out
+      head = jnp.where((flat[rows, GROUPED_UP_TO] >= 0)[:, None], -1, head)
+    out, size = _order_heads(dist, head, rows, s, k, None, config, True)
     out = jnp.concatenate(
         [out, jnp.full((group, wide - c), -1, jnp.int32)], axis=1)
-    return out, size[:, 0]
+    return out, size
 
   def one_group(args):
     rows, w, done, done_len = args
@@ -616,21 +638,11 @@ def _order_long_rung(dist, routes, keys, rnd, rows, lo, hi, out, out_len,
 
   def one_route(j, carry):
     out, out_len = carry
-    row = rows[j]
-    team_of, agent = row // (s * k), row % k
-    head = flat[row, :c]                                    # (c,)
-    nodes = jnp.concatenate([agent[None], k + head])
-    on = jnp.concatenate([jnp.ones((1,), bool), head >= 0])
-    safe = jnp.where(on, nodes, 0)
-    local = dist[team_of][safe[:, None], safe[None, :]]     # (c + 1, c + 1)
-    own = jnp.where(head >= 0, jnp.arange(c, dtype=jnp.int32), -1)
-    ordered, size = order.reorder(local[None], own[None, None],
-                                  route_keys[row][None, None], config, c,
-                                  False, kick)
-    pos = ordered[0, 0]
-    ordered = jnp.where(pos >= 0, head[jnp.maximum(pos, 0)], -1)
-    ordered = jnp.concatenate([ordered, jnp.full((n - c,), -1, jnp.int32)])
-    return out.at[row].set(ordered), out_len.at[row].set(size[0, 0])
+    row = rows[j][None]                                     # (1,)
+    ordered, size = _order_heads(dist, flat[row, :c], row, s, k,
+                                 route_keys[row][:, None], config, kick)
+    ordered = jnp.concatenate([ordered[0], jnp.full((n - c,), -1, jnp.int32)])
+    return out.at[row[0]].set(ordered), out_len.at[row[0]].set(size[0])
 
   return jax.lax.fori_loop(lo, hi, one_route, (out, out_len))
 
