@@ -169,9 +169,12 @@ def main():
   if args.mode == "_memory_child":
     print(json.dumps(memory_child(args)))
     return
-  if args.mode == "throughput" and "XLA_FLAGS" not in os.environ:
+  flags = os.environ.get("XLA_FLAGS", "")
+  if (args.mode == "throughput"
+      and "xla_force_host_platform_device_count" not in flags):
     os.environ["XLA_FLAGS"] = (
-        f"--xla_force_host_platform_device_count={max(args.devices)}")
+        f"{flags} --xla_force_host_platform_device_count={max(args.devices)}"
+        .strip())
   result = throughput(args) if args.mode == "throughput" else memory(args)
   result["command"] = " ".join(sys.argv)
   print(json.dumps(result, indent=1))

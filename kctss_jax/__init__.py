@@ -1,9 +1,13 @@
 """kctss_jax: KC-TSS multi-robot search planning as batched JAX kernels."""
 import importlib
 
-from kctss_jax import cache as _cache
-from kctss_jax.scenario import random_scenario, stack, unstack
-from kctss_jax.types import Plan, PlannerConfig, Scenario, TSPConfig
+from kctss_jax import xla_flags as _xla_flags
+
+_xla_flags.enable_default()  # before anything starts JAX's backend
+
+from kctss_jax import cache as _cache  # noqa: E402
+from kctss_jax.scenario import random_scenario, stack, unstack  # noqa: E402
+from kctss_jax.types import Plan, PlannerConfig, Scenario, TSPConfig  # noqa: E402
 
 CACHE_DIR = _cache.enable_default()  # the persistent XLA cache folder, or None
 

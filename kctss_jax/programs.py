@@ -110,7 +110,8 @@ def _environment() -> str:
 
 @functools.lru_cache(maxsize=1)
 def _machine() -> str:
-  """The CPU an executable was compiled for (model and instruction sets)."""
+  """The CPU an executable was compiled for (model and instruction sets)
+  and the XLA flags it was compiled with."""
   text = ""
   try:
     with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
@@ -123,7 +124,8 @@ def _machine() -> str:
     pass
   devices = jax.devices()
   return "|".join([platform.machine(), platform.processor(), text,
-                   devices[0].platform, devices[0].device_kind])
+                   devices[0].platform, devices[0].device_kind,
+                   os.environ.get("XLA_FLAGS", "")])
 
 
 def _default_device_only(leaves) -> bool:

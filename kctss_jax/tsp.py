@@ -198,10 +198,48 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     (delta, code): the change of cost (float32, inf if no move is valid) and
     the move packed by `_pack`.
   """
+  # The terms read ``w`` through one gather (`_one_gather`).
+  return _one_gather(w, lambda cost: _node_terms(cost, nbr, t, pos, x, n))
+
+
+def _one_gather(w: jax.Array, terms):
+  """``terms(cost)`` with every ``cost(u, v)`` read from ``w`` in one gather.
+
+  ``terms`` runs twice: once to collect its (u, v) index pairs (the values it
+  computes then are dropped), once on the gathered values, in the same order.
+  XLA's cost model counts each gather of ``w`` as a read of all of ``w``, so
+  one gather instead of one per term makes a search step's loop look as
+  small as it is (`xla_flags`).
+  """
+  pairs = []
+
+  def collect(u, v):
+    pairs.append((u, v))
+    return jnp.zeros(jnp.broadcast_shapes(jnp.shape(u), jnp.shape(v)),
+                     w.dtype)
+
+  terms(collect)
+  shape = jnp.broadcast_shapes(*[jnp.broadcast_shapes(jnp.shape(u),
+                                                      jnp.shape(v))
+                                 for u, v in pairs])
+  flat = lambda i: jnp.stack([jnp.broadcast_to(pair[i], shape)
+                              for pair in pairs])
+  values = iter(list(w[flat(0), flat(1)]))
+
+  def read(u, v):
+    value = next(values)
+    # A scalar term was broadcast to the common shape: its first entry.
+    wanted = jnp.broadcast_shapes(jnp.shape(u), jnp.shape(v))
+    return value.reshape(-1)[0] if wanted == () else value.reshape(wanted)
+
+  return terms(read)
+
+
+def _node_terms(cost, nbr, t, pos, x, n):
+  """`_node_move` with the distances read through ``cost(u, v)``."""
   size = t.shape[0]
   field = _field(size)
   at = lambda p: t[jnp.clip(p, 0, size - 1)]
-  cost = lambda u, v: w[u, v]
   edge = lambda p: cost(at(p), at(p + 1))   # edge p: positions p, p + 1
   c = nbr[t[x]]                             # (K,)
   has = c < size

@@ -1,0 +1,103 @@
+"""XLA's loop setting: added at import, left to the user, the same results."""
+import json
+import os
+import subprocess
+import sys
+import warnings
+
+from kctss_jax import programs, xla_flags
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _fresh(monkeypatch, started=False, **env):
+  for name in ("XLA_FLAGS", "KCTSS_XLA_FLAGS"):
+    monkeypatch.delenv(name, raising=False)
+  for name, value in env.items():
+    monkeypatch.setenv(name, value)
+  monkeypatch.setattr(xla_flags.xla_bridge, "backends_are_initialized",
+                      lambda: started)
+
+
+def test_this_process_got_the_flag_at_import():
+  # conftest imports the package before any test starts JAX's backend.
+  assert xla_flags.flag() in os.environ.get("XLA_FLAGS", "")
+
+
+def test_added_beside_the_users_flags(monkeypatch):
+  _fresh(monkeypatch, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  assert xla_flags.enable_default()
+  assert os.environ["XLA_FLAGS"] == (
+      "--xla_force_host_platform_device_count=2 " + xla_flags.flag())
+  assert xla_flags.enable_default()          # once only
+  assert os.environ["XLA_FLAGS"].count(xla_flags.OPTION) == 1
+
+
+def test_switched_off_or_given_by_the_user(monkeypatch):
+  _fresh(monkeypatch, KCTSS_XLA_FLAGS="0")
+  assert not xla_flags.enable_default()
+  assert "XLA_FLAGS" not in os.environ
+  own = "--xla_backend_extra_options=xla_cpu_enable_fast_math=true"
+  _fresh(monkeypatch, XLA_FLAGS=own)
+  assert not xla_flags.enable_default()
+  assert os.environ["XLA_FLAGS"] == own
+
+
+def test_too_late_warns_and_changes_nothing(monkeypatch):
+  _fresh(monkeypatch, started=True)
+  with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    assert not xla_flags.enable_default()
+  assert "XLA_FLAGS" not in os.environ
+  assert any("imported after JAX started" in str(w.message) for w in caught)
+
+
+def test_stored_executables_are_keyed_by_the_flags(monkeypatch):
+  programs._machine.cache_clear()
+  try:
+    monkeypatch.setenv("XLA_FLAGS", "")
+    plain = programs._machine_digest()
+    programs._machine.cache_clear()
+    monkeypatch.setenv("XLA_FLAGS", xla_flags.flag())
+    assert programs._machine_digest() != plain
+  finally:
+    programs._machine.cache_clear()
+
+
+_DIGEST = """
+import hashlib, json
+import numpy as np
+import jax
+import kctss_jax
+from kctss_jax import tsp
+rng = np.random.default_rng(3)
+xy = rng.uniform(0, 50, (2, 300, 2)).astype(np.float32)
+d = np.sqrt(((xy[:, :, None] - xy[:, None]) ** 2).sum(-1))
+mask = np.ones((2, 300), bool)
+mask[1, 280:] = False
+tours = np.where(mask, np.arange(300), -1).astype(np.int32)
+keys = jax.random.split(jax.random.key(1), 2)
+out, length = tsp.improve(d, mask, tours, keys=keys, kicks_per_node=1,
+                          kick_above=256)
+small, _ = tsp.solve(d[:, :40, :40], mask[:, :40], keys)
+DIGESTS = [hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
+           for x in (out, length, small)]
+"""
+
+
+def test_same_tours_with_and_without_the_flag():
+  # A process with XLA's default loops against this one (the flag on):
+  # kicked local search over 300 nodes and the GA, bit for bit.
+  env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=ROOT,
+             KCTSS_XLA_FLAGS="0", KCTSS_CACHE="0")
+  env.pop("XLA_FLAGS", None)
+  code = _DIGEST + "\nimport os\nassert 'XLA_FLAGS' not in os.environ\n"
+  code += "print(json.dumps(DIGESTS))\n"
+  out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+  assert out.returncode == 0, out.stderr[-2000:]
+  theirs = json.loads(out.stdout.strip().splitlines()[-1])
+  assert xla_flags.OPTION in os.environ["XLA_FLAGS"]
+  scope = {}
+  exec(_DIGEST, scope)   # noqa: S102 (the same code in this process)
+  assert scope["DIGESTS"] == theirs
