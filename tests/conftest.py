@@ -8,6 +8,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # entries are those of the kernels); tests/test_programs.py turns the
 # traced-program folder on for itself.
 os.environ.setdefault("KCTSS_PROGRAMS", "0")
+# The suite compiles with XLA's default loops (its compilation-cache entries
+# are those of the kernels); tests/test_xla_flags.py runs processes with the
+# loop setting on.
+os.environ.setdefault("KCTSS_XLA_FLAGS", "0")
 
 import numpy as np
 import pytest

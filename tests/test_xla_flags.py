@@ -19,9 +19,23 @@ def _fresh(monkeypatch, started=False, **env):
                       lambda: started)
 
 
-def test_this_process_got_the_flag_at_import():
-  # conftest imports the package before any test starts JAX's backend.
-  assert xla_flags.flag() in os.environ.get("XLA_FLAGS", "")
+def _python(code: str, flags_on: bool) -> str:
+  """Output of ``code`` in a new process, with or without the setting."""
+  env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=ROOT,
+             KCTSS_XLA_FLAGS="1" if flags_on else "0", KCTSS_CACHE="0")
+  env.pop("XLA_FLAGS", None)
+  out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT,
+                       capture_output=True, text=True, timeout=600)
+  assert out.returncode == 0, out.stderr[-2000:]
+  return out.stdout.strip().splitlines()[-1]
+
+
+def test_import_adds_the_flag_unless_switched_off():
+  code = "import os, kctss_jax; print(os.environ.get('XLA_FLAGS', '-'))"
+  assert _python(code, True) == xla_flags.flag()
+  assert _python(code, False) == "-"
+  # This suite runs with XLA's default loops (conftest).
+  assert xla_flags.OPTION not in os.environ.get("XLA_FLAGS", "")
 
 
 def test_added_beside_the_users_flags(monkeypatch):
@@ -86,18 +100,12 @@ DIGESTS = [hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
 
 
 def test_same_tours_with_and_without_the_flag():
-  # A process with XLA's default loops against this one (the flag on):
-  # kicked local search over 300 nodes and the GA, bit for bit.
-  env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=ROOT,
-             KCTSS_XLA_FLAGS="0", KCTSS_CACHE="0")
-  env.pop("XLA_FLAGS", None)
-  code = _DIGEST + "\nimport os\nassert 'XLA_FLAGS' not in os.environ\n"
+  # A process with the loops as one kernel against this one (XLA's
+  # default): kicked local search over 300 nodes and the GA, bit for bit.
+  code = _DIGEST + "\nimport os\n"
+  code += "assert kctss_jax.xla_flags.OPTION in os.environ['XLA_FLAGS']\n"
   code += "print(json.dumps(DIGESTS))\n"
-  out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
-  assert out.returncode == 0, out.stderr[-2000:]
-  theirs = json.loads(out.stdout.strip().splitlines()[-1])
-  assert xla_flags.OPTION in os.environ["XLA_FLAGS"]
+  theirs = json.loads(_python(code, True))
   scope = {}
   exec(_DIGEST, scope)   # noqa: S102 (the same code in this process)
   assert scope["DIGESTS"] == theirs
