@@ -198,8 +198,18 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
     (delta, code): the change of cost (float32, inf if no move is valid) and
     the move packed by `_pack`.
   """
-  # The terms read ``w`` through one gather (`_one_gather`).
-  return _one_gather(w, lambda cost: _node_terms(cost, nbr, t, pos, x, n))
+  terms = lambda cost: _node_terms(cost, nbr, t, pos, x, n)
+  if t.shape[0] > _ONE_GATHER_ABOVE:
+    return _one_gather(w, terms)
+  return terms(lambda u, v: w[u, v])
+
+
+# Working-matrix side above which a step reads ``w`` in one gather
+# (`_one_gather`). Below it the per-term gathers of a step count under
+# `xla_flags.THRESHOLD` anyway (14 reads of a 1.3 MB matrix at 320 nodes), and
+# the programs of small instances stay as they were (the same values either
+# way).
+_ONE_GATHER_ABOVE = 321
 
 
 def _one_gather(w: jax.Array, terms):
