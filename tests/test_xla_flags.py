@@ -85,11 +85,11 @@ import jax
 import kctss_jax
 from kctss_jax import tsp
 rng = np.random.default_rng(3)
-xy = rng.uniform(0, 50, (2, 300, 2)).astype(np.float32)
+xy = rng.uniform(0, 50, (2, 340, 2)).astype(np.float32)
 d = np.sqrt(((xy[:, :, None] - xy[:, None]) ** 2).sum(-1))
-mask = np.ones((2, 300), bool)
-mask[1, 280:] = False
-tours = np.where(mask, np.arange(300), -1).astype(np.int32)
+mask = np.ones((2, 340), bool)
+mask[1, 300:] = False
+tours = np.where(mask, np.arange(340), -1).astype(np.int32)
 keys = jax.random.split(jax.random.key(1), 2)
 out, length = tsp.improve(d, mask, tours, keys=keys, kicks_per_node=1,
                           kick_above=256)
@@ -101,7 +101,8 @@ DIGESTS = [hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
 
 def test_same_tours_with_and_without_the_flag():
   # A process with the loops as one kernel against this one (XLA's
-  # default): kicked local search over 300 nodes and the GA, bit for bit.
+  # default): kicked local search over 340 nodes (one gather per step) and
+  # the GA, bit for bit.
   code = _DIGEST + "\nimport os\n"
   code += "assert kctss_jax.xla_flags.OPTION in os.environ['XLA_FLAGS']\n"
   code += "print(json.dumps(DIGESTS))\n"
@@ -109,3 +110,37 @@ def test_same_tours_with_and_without_the_flag():
   scope = {}
   exec(_DIGEST, scope)   # noqa: S102 (the same code in this process)
   assert scope["DIGESTS"] == theirs
+
+
+def test_one_gather_reads_what_each_term_reads():
+  # A step's best move on a working matrix above `tsp._ONE_GATHER_ABOVE`:
+  # the same delta and move through one gather as through a gather per term.
+  import jax
+  import jax.numpy as jnp
+  import numpy as np
+  from kctss_jax import tsp
+  rng = np.random.default_rng(5)
+  n = tsp._ONE_GATHER_ABOVE + 20
+  xy = rng.uniform(0, 50, (n, 2)).astype(np.float32)
+  d = np.sqrt(((xy[:, None] - xy[None]) ** 2).sum(-1))
+  count = jnp.int32(n - 7)
+  w = tsp._working_matrix(jnp.asarray(d), jnp.arange(n, dtype=jnp.int32),
+                          count, "path")
+  nbr = tsp._neighbours(w, count, 8)
+  # Node 0 first, the other valid nodes in random order, then the tail slots.
+  valid = np.concatenate([[0], 1 + rng.permutation(int(count) - 1)])
+  t = jnp.asarray(np.concatenate([valid, np.arange(int(count), n + 1)]),
+                  jnp.int32)
+  pos = tsp._inverse(t)
+  assert w.shape[0] > tsp._ONE_GATHER_ABOVE
+
+  @jax.jit
+  def both(x):
+    one = tsp._node_move(w, nbr, t, pos, x, count)
+    each = tsp._node_terms(lambda u, v: w[u, v], nbr, t, pos, x, count)
+    return one, each
+
+  for x in (0, 1, 2, 57, int(count) - 2, int(count) - 1):
+    (d1, c1), (d2, c2) = both(jnp.int32(x))
+    assert np.asarray(d1).tobytes() == np.asarray(d2).tobytes()
+    assert int(c1) == int(c2)
