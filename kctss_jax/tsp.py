@@ -206,9 +206,9 @@ def _node_move(w: jax.Array, nbr: jax.Array, t: jax.Array, pos: jax.Array,
 
 # Working-matrix side above which a step reads ``w`` in one gather
 # (`_one_gather`). Below it the per-term gathers of a step count under
-# `xla_flags.THRESHOLD` anyway (14 reads of a 1.3 MB matrix at 320 nodes), and
-# the programs of small instances stay as they were (the same values either
-# way).
+# `xla_flags.THRESHOLD` anyway (14 reads of a 0.4 MB matrix at 320 nodes,
+# 5.8 MB), and the programs of small instances stay as they were (the same
+# values either way).
 _ONE_GATHER_ABOVE = 321
 
 

@@ -5,7 +5,11 @@ import subprocess
 import sys
 import warnings
 
-from kctss_jax import programs, xla_flags
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kctss_jax import programs, tsp, xla_flags
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -115,10 +119,6 @@ def test_same_tours_with_and_without_the_flag():
 def test_one_gather_reads_what_each_term_reads():
   # A step's best move on a working matrix above `tsp._ONE_GATHER_ABOVE`:
   # the same delta and move through one gather as through a gather per term.
-  import jax
-  import jax.numpy as jnp
-  import numpy as np
-  from kctss_jax import tsp
   rng = np.random.default_rng(5)
   n = tsp._ONE_GATHER_ABOVE + 20
   xy = rng.uniform(0, 50, (n, 2)).astype(np.float32)
