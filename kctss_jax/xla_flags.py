@@ -1,4 +1,4 @@
-"""XLA's CPU setting for the planner's loops, set at import before JAX starts.
+"""XLA's CPU settings for the planner's loops and compile time, set at import before JAX starts.
 
 XLA's CPU runtime runs a while loop as a sequence of kernels, one per fused
 operation, handed one by one to its thread pool on every iteration, unless
@@ -16,13 +16,24 @@ either planner), so the limit is `THRESHOLD`, 10 MB: a step of one route of
 up to about 1500 points (its travel matrix counts whole), not the batched
 loops of large batches.
 
-`enable_default` adds the option to ``XLA_FLAGS``. XLA reads its flags once,
+Beside it, LLVM's optimisation level for the CPU kernels is `OPT_LEVEL` (1;
+XLA's default is 2): on 2 cores `kctss` with an empty compilation cache
+planned in 28.8 s against 32.9-36.5 s, the 10-agent case compiled in 41.9 s
+against 49.6 s, and the warm calls measured stayed within this machine's
+spread (the 10-agent case 2.0-2.6 s against 2.0-2.9 s, 16 scenarios of 50
+agents 3.5-3.6 s against 3.2-3.7 s with minmax routing and 2.5-2.7 s against
+2.8 s with the paper's), with the same results bit for bit: compilation is
+most of a new process's first call, and level 2's extra passes bought no
+measured speed.
+
+`enable_default` adds both to ``XLA_FLAGS``. XLA reads its flags once,
 when JAX starts its CPU backend, so this holds only where `kctss_jax` is
 imported before anything runs on JAX; where the backend started earlier the
-flag is not set and a warning says so (the plans are the same, the long
-orderings slower). ``KCTSS_XLA_FLAGS=0`` leaves XLA's default, and a
-``xla_backend_extra_options`` the user already gives in ``XLA_FLAGS`` is
-left as it is.
+flags are not set and a warning says so (the plans are the same, the long
+orderings slower). ``KCTSS_XLA_FLAGS=0`` leaves XLA's defaults; a
+``xla_backend_extra_options`` or ``xla_backend_optimization_level`` the
+user already gives in ``XLA_FLAGS`` is left as it is (the other setting is
+still added).
 """
 from __future__ import annotations
 
@@ -34,38 +45,54 @@ from jax._src import xla_bridge  # backends_are_initialized: no public equivalen
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
 # Bytes per iteration below which a loop is one kernel (module docstring).
 THRESHOLD = 10_000_000
+OPT_OPTION = "xla_backend_optimization_level"
+# LLVM optimisation level of the compiled kernels (module docstring).
+OPT_LEVEL = 1
 _EXTRA = "xla_backend_extra_options"
 _OFF = ("0", "off", "false", "no")
 
 
+def _entries(flags: str) -> list[str]:
+  """The ``XLA_FLAGS`` entries `enable_default` would add to ``flags``."""
+  out = []
+  if OPTION not in flags and _EXTRA not in flags:
+    out.append(f"--{_EXTRA}={OPTION}={THRESHOLD}")
+  if OPT_OPTION not in flags:
+    out.append(f"--{OPT_OPTION}={OPT_LEVEL}")
+  return out
+
+
 def flag() -> str:
-  """The ``XLA_FLAGS`` entry `enable_default` adds."""
-  return f"--{_EXTRA}={OPTION}={THRESHOLD}"
+  """The ``XLA_FLAGS`` entries `enable_default` adds to empty flags."""
+  return " ".join(_entries(""))
 
 
 def enabled_by_env() -> bool:
-  """False when ``KCTSS_XLA_FLAGS`` switches the setting off."""
+  """False when ``KCTSS_XLA_FLAGS`` switches the settings off."""
   return os.environ.get("KCTSS_XLA_FLAGS", "1").strip().lower() not in _OFF
 
 
 def enable_default() -> bool:
-  """Adds `flag()` to ``XLA_FLAGS`` unless off, given already, or too late.
+  """Adds `flag()`'s entries to ``XLA_FLAGS`` unless off, given already, or too late.
+
+  Each entry is added unless the user's ``XLA_FLAGS`` sets that option (the
+  loop threshold: unless it gives any ``xla_backend_extra_options``).
 
   Returns:
-    True when ``XLA_FLAGS`` holds the option (added here or by the user).
+    True when ``XLA_FLAGS`` holds the loop option (added here or by the user).
   """
   flags = os.environ.get("XLA_FLAGS", "")
-  if OPTION in flags:
-    return True
-  if not enabled_by_env() or _EXTRA in flags:
-    return False
+  add = _entries(flags)
+  if not enabled_by_env() or not add:
+    return OPTION in flags
   if xla_bridge.backends_are_initialized():
     warnings.warn(
         "kctss_jax was imported after JAX started its backend, so XLA runs "
         "the route orderings' loops as separate kernels (the same plans, "
         "long routes up to 2x slower); import kctss_jax first or set "
-        f"XLA_FLAGS={flag()}",
+        f"XLA_FLAGS='{flag()}'",
         RuntimeWarning, stacklevel=3)
-    return False
-  os.environ["XLA_FLAGS"] = f"{flags} {flag()}".strip()
-  return True
+    return OPTION in flags
+  flags = " ".join([flags] + add).strip()
+  os.environ["XLA_FLAGS"] = flags
+  return OPTION in flags

@@ -1,4 +1,4 @@
-"""XLA's loop setting: added at import, left to the user, the same results."""
+"""XLA's loop and optimisation-level settings: added at import, left to the user, the same results."""
 import json
 import os
 import subprocess
@@ -57,8 +57,19 @@ def test_switched_off_or_given_by_the_user(monkeypatch):
   assert "XLA_FLAGS" not in os.environ
   own = "--xla_backend_extra_options=xla_cpu_enable_fast_math=true"
   _fresh(monkeypatch, XLA_FLAGS=own)
+  assert not xla_flags.enable_default()   # the user's extra options stay
+  assert os.environ["XLA_FLAGS"] == (
+      f"{own} --{xla_flags.OPT_OPTION}={xla_flags.OPT_LEVEL}")
+  level = f"--{xla_flags.OPT_OPTION}=3"
+  _fresh(monkeypatch, XLA_FLAGS=level)
+  assert xla_flags.enable_default()       # the loop option added, not the level
+  assert os.environ["XLA_FLAGS"].split() == [
+      level, f"--xla_backend_extra_options={xla_flags.OPTION}="
+      f"{xla_flags.THRESHOLD}"]
+  both = f"{own} {level}"
+  _fresh(monkeypatch, XLA_FLAGS=both)
   assert not xla_flags.enable_default()
-  assert os.environ["XLA_FLAGS"] == own
+  assert os.environ["XLA_FLAGS"] == both
 
 
 def test_too_late_warns_and_changes_nothing(monkeypatch):
@@ -104,11 +115,12 @@ DIGESTS = [hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
 
 
 def test_same_tours_with_and_without_the_flag():
-  # A process with the loops as one kernel against this one (XLA's
-  # default): kicked local search over 340 nodes (one gather per step) and
+  # A process with the loops as one kernel and LLVM's level 1 against this
+  # one (XLA's defaults): kicked local search over 340 nodes (one gather per step) and
   # the GA, bit for bit.
   code = _DIGEST + "\nimport os\n"
   code += "assert kctss_jax.xla_flags.OPTION in os.environ['XLA_FLAGS']\n"
+  code += "assert kctss_jax.xla_flags.OPT_OPTION in os.environ['XLA_FLAGS']\n"
   code += "print(json.dumps(DIGESTS))\n"
   theirs = json.loads(_python(code, True))
   scope = {}
