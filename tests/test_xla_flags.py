@@ -1,4 +1,4 @@
-"""XLA's loop and optimisation-level settings: added at import, left to the user, the same results."""
+"""XLA's loop and optimisation-level settings: added at import, left to the user."""
 import json
 import os
 import subprocess
