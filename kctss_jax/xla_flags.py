@@ -18,7 +18,7 @@ loops of large batches.
 
 Beside it, LLVM's optimisation level for the CPU kernels is `OPT_LEVEL` (1;
 XLA's default is 2): on 2 cores `kctss` with an empty compilation cache
-planned in 28.8 s against 32.9-36.5 s, the 10-agent case compiled in 41.9 s
+planned in 28.8 s against 32.9-36.5 s, the 10-agent case's first call took 41.9 s
 against 49.6 s, and the warm calls measured stayed within this machine's
 spread (the 10-agent case 2.0-2.6 s against 2.0-2.9 s, 16 scenarios of 50
 agents 3.5-3.6 s against 3.2-3.7 s with minmax routing and 2.5-2.7 s against
