@@ -20,9 +20,9 @@ import shutil
 
 import jax
 
+from kctss_jax import switches
 from kctss_jax import programs
 
-_OFF = ("0", "off", "false", "no")
 # Entries are kept for programs that took at least this long to compile (s).
 # Every write costs a scan of the whole folder (JAX's size limit: a stat and
 # an access-time read per entry, 0.64 s at 8918 entries), so the small
@@ -44,7 +44,7 @@ def default_dir() -> str:
 
 def enabled_by_env() -> bool:
   """False when ``KCTSS_CACHE`` switches the cache off."""
-  return os.environ.get("KCTSS_CACHE", "1").strip().lower() not in _OFF
+  return switches.switched_on("KCTSS_CACHE")
 
 
 def enable(path: str | None = None) -> str:

@@ -53,11 +53,11 @@ from jax import export as jax_export
 from jax._src import core as _jax_core  # trace_state_clean: no public equivalent
 from jax.experimental import serialize_executable
 
+from kctss_jax import switches
 from kctss_jax import durable
 from kctss_jax import mappings
 
 FOLDER = "programs"
-_OFF = ("0", "off", "false", "no")
 SUFFIX = ".jaxprog"
 EXE_SUFFIX = ".jaxexe"
 LIST_SUFFIX = ".jaxlist"
@@ -79,7 +79,7 @@ _counts_lock = threading.Lock()
 
 def folder() -> str | None:
   """The programs folder, or None while it or the compilation cache is off."""
-  if os.environ.get("KCTSS_PROGRAMS", "1").strip().lower() in _OFF:
+  if not switches.switched_on("KCTSS_PROGRAMS"):
     return None
   xla_dir = jax.config.jax_compilation_cache_dir
   return os.path.join(xla_dir, FOLDER) if xla_dir else None

@@ -42,6 +42,8 @@ import warnings
 
 from jax._src import xla_bridge  # backends_are_initialized: no public equivalent
 
+from kctss_jax import switches
+
 OPTION = "xla_cpu_small_while_loop_byte_threshold"
 # Bytes per iteration below which a loop is one kernel (module docstring).
 THRESHOLD = 10_000_000
@@ -49,7 +51,6 @@ OPT_OPTION = "xla_backend_optimization_level"
 # LLVM optimisation level of the compiled kernels (module docstring).
 OPT_LEVEL = 1
 _EXTRA = "xla_backend_extra_options"
-_OFF = ("0", "off", "false", "no")
 
 
 def _entries(flags: str) -> list[str]:
@@ -69,7 +70,7 @@ def flag() -> str:
 
 def enabled_by_env() -> bool:
   """False when ``KCTSS_XLA_FLAGS`` switches the settings off."""
-  return os.environ.get("KCTSS_XLA_FLAGS", "1").strip().lower() not in _OFF
+  return switches.switched_on("KCTSS_XLA_FLAGS")
 
 
 def enable_default() -> bool:
@@ -87,10 +88,11 @@ def enable_default() -> bool:
     return OPTION in flags
   if xla_bridge.backends_are_initialized():
     warnings.warn(
-        "kctss_jax was imported after JAX started its backend, so XLA runs "
-        "the route orderings' loops as separate kernels (the same plans, "
-        "long routes up to 2x slower); import kctss_jax first or set "
-        f"XLA_FLAGS='{flag()}'",
+        "kctss_jax was imported after JAX started its backend, so its XLA "
+        f"settings ({' '.join(add)}) are not applied (the same plans; long "
+        "routes up to 2x slower without the loop one, compiles longer "
+        "without the level); import kctss_jax first or set them in "
+        "XLA_FLAGS",
         RuntimeWarning, stacklevel=3)
     return OPTION in flags
   flags = " ".join([flags] + add).strip()

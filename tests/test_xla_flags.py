@@ -116,8 +116,8 @@ DIGESTS = [hashlib.sha256(np.asarray(x).tobytes()).hexdigest()
 
 def test_same_tours_with_and_without_the_flag():
   # A process with the loops as one kernel and LLVM's level 1 against this
-  # one (XLA's defaults): kicked local search over 340 nodes (one gather per step) and
-  # the GA, bit for bit.
+  # one (XLA's defaults): kicked local search over 340 nodes (one gather per
+  # step) and the GA, bit for bit.
   code = _DIGEST + "\nimport os\n"
   code += "assert kctss_jax.xla_flags.OPTION in os.environ['XLA_FLAGS']\n"
   code += "assert kctss_jax.xla_flags.OPT_OPTION in os.environ['XLA_FLAGS']\n"
