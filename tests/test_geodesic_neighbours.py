@@ -167,3 +167,25 @@ def test_nearest_nodes_matches_numpy_with_ties():
       euclid[ok], np.linalg.norm(points[np.nonzero(ok)[0]] - points[nbr[ok]],
                                  axis=-1), rtol=1e-6)
   assert np.isinf(euclid[~ok]).all()
+
+
+def test_landmark_closure_of_large_matrices_matches_numpy():
+  # From CLOSURE_TILED_FROM rows the closure sweeps the blocks on and above
+  # the diagonal and mirrors them: every entry must still be the minimum
+  # over the landmarks, bit for bit, on sizes the blocks divide unevenly.
+  import jax
+  rng = np.random.default_rng(11)
+  closure = jax.jit(geodesic._landmark_closure)
+  for n in (geodesic.CLOSURE_TILED_FROM - 1, geodesic.CLOSURE_TILED_FROM,
+            geodesic.CLOSURE_TILED_FROM + 45):
+    d = rng.random((n, n)).astype(np.float32) * 50
+    d[rng.random((n, n)) < 0.3] = np.inf
+    d = np.minimum(d, d.T)
+    np.fill_diagonal(d, 0.0)
+    rows = rng.random((5, n)).astype(np.float32) * 30
+    rows[:, rng.random(n) < 0.2] = np.inf
+    want = d.copy()
+    for r in rows:
+      want = np.minimum(want, r[:, None] + r[None, :])
+    got = np.asarray(closure(d, rows))
+    np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
