@@ -1,5 +1,6 @@
 """geodesic.neighbour_travel_matrix and nearest_nodes against plain numpy."""
 import hypothesis
+import jax
 from hypothesis import strategies as st
 import numpy as np
 
@@ -173,7 +174,6 @@ def test_landmark_closure_of_large_matrices_matches_numpy():
   # From CLOSURE_TILED_FROM rows the closure sweeps the blocks on and above
   # the diagonal and mirrors them: every entry must still be the minimum
   # over the landmarks, bit for bit, on sizes the blocks divide unevenly.
-  import jax
   rng = np.random.default_rng(11)
   closure = jax.jit(geodesic._landmark_closure)
   for n in (geodesic.CLOSURE_TILED_FROM - 1, geodesic.CLOSURE_TILED_FROM,

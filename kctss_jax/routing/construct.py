@@ -152,15 +152,13 @@ def adjacent_order_stats(x: jax.Array, rank: jax.Array):
   keys = _sort_key(x)
   rank = jnp.asarray(rank, jnp.int32)
 
-  # The 32 passes unrolled, not a loop: `balance` runs this once per agent
-  # and sweep, and on 10 scenarios of 50 agents x 1792 points vmapped its
-  # 32 sweeps took 320-350 ms against 400-500 ms as a loop.
-  found = jnp.uint32(0)
-  for b in range(32):
-    step = jnp.uint32(1 << (31 - b))
+  def bit(b, found):
+    step = jnp.uint32(1) << (31 - b).astype(jnp.uint32)
     # The largest key with this bit 0 under the bits found so far.
     trial = found | (step - jnp.uint32(1))
-    found = jnp.where(jnp.sum(keys <= trial) >= rank + 1, found, found | step)
+    return jnp.where(jnp.sum(keys <= trial) >= rank + 1, found, found | step)
+
+  found = jax.lax.fori_loop(0, 32, bit, jnp.uint32(0))
   above = jnp.min(jnp.where(keys > found, keys, jnp.uint32(0xFFFFFFFF)))
   after = jnp.where(jnp.sum(keys <= found) >= rank + 2, found, above)
   return _from_key(found), _from_key(after)
