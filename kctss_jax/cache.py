@@ -20,8 +20,8 @@ import shutil
 
 import jax
 
-from kctss_jax import switches
 from kctss_jax import programs
+from kctss_jax import switches
 
 # Entries are kept for programs that took at least this long to compile (s).
 # Every write costs a scan of the whole folder (JAX's size limit: a stat and

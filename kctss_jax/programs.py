@@ -53,9 +53,9 @@ from jax import export as jax_export
 from jax._src import core as _jax_core  # trace_state_clean: no public equivalent
 from jax.experimental import serialize_executable
 
-from kctss_jax import switches
 from kctss_jax import durable
 from kctss_jax import mappings
+from kctss_jax import switches
 
 FOLDER = "programs"
 SUFFIX = ".jaxprog"

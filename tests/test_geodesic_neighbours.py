@@ -1,7 +1,7 @@
 """geodesic.neighbour_travel_matrix and nearest_nodes against plain numpy."""
 import hypothesis
-import jax
 from hypothesis import strategies as st
+import jax
 import numpy as np
 
 from kctss_jax import geodesic
