@@ -12,9 +12,12 @@ scenario in a Python loop on the first `--loop` scenarios (warm, same process).
 The first call's programs (compiled by XLA, read from the compilation cache,
 stored programs traced or loaded) are counted in ``first_call_compiled``.
 
-``--routing both`` runs the whole benchmark for ``PlannerConfig(routing=
-"paper")`` and then ``"minmax"`` in the same process, on the same scenarios,
-and reports the ratio of their warm run times and makespans.
+``--routing both`` benchmarks ``PlannerConfig(routing="paper")`` and
+``"minmax"`` in the same process, on the same scenarios: both first calls,
+then the warm runs alternated (paper, minmax, paper, minmax, ...), so a
+machine whose speed drifts slows both alike. It reports the ratio of their
+median warm run times, the ratio within each alternated pair, the same for
+the process's CPU time, and the ratio of their makespans.
 """
 from __future__ import annotations
 
@@ -77,21 +80,28 @@ def stage_split(batch, key, config, tsp_workers):
   return {labels[n]: round(v, 3) for n, v in spent.items()}
 
 
-def bench(args, scenarios, batch, config, workers):
-  """Compile, warm runs, stage split and the `plan` loop of one config."""
-  key = jax.random.key(args.seed)
-  plan_batch = functools.partial(kctss_jax.plan_batch, tsp_workers=workers)
+def first_call(plan_batch, batch, key, config):
+  """The first call of one config: its time, plan, traces and programs."""
   with count_traces() as traces, compile_count.counting() as compiled:
     first, plan = timed(plan_batch, batch, key, config)
-  runs = []
-  for i in range(args.repeats):
-    dt, plan = timed(plan_batch, batch, key, config)
-    runs.append(dt)
-    print(f"  {config.routing}: warm run {i + 1}/{args.repeats}: {dt:.2f} s",
-          flush=True)
-  run = statistics.median(runs)
-  split = stage_split(batch, key, config, workers)
+  return dict(first=first, plan=plan, traces=dict(traces), compiled=compiled,
+              runs=[], cpu=[])
 
+
+def warm_run(plan_batch, batch, key, config, state, i, repeats):
+  """One warm run of one config, appended to ``state``'s wall and CPU times."""
+  c0 = time.process_time()
+  dt, state["plan"] = timed(plan_batch, batch, key, config)
+  state["runs"].append(dt)
+  state["cpu"].append(time.process_time() - c0)
+  print(f"  {config.routing}: warm run {i + 1}/{repeats}: {dt:.2f} s "
+        f"(CPU {state['cpu'][-1]:.2f} s)", flush=True)
+
+
+def finish(args, scenarios, batch, key, config, workers, state):
+  """Stage split and the `plan` loop of one config after its warm runs."""
+  run = statistics.median(state["runs"])
+  split = stage_split(batch, key, config, workers)
   keys = kctss_jax.planner.batch_keys(key, args.batch)
   loop_n = min(args.loop, args.batch)
   for i in range(loop_n):  # warm-up: compiles every bucket these need
@@ -100,15 +110,32 @@ def bench(args, scenarios, batch, config, workers):
   for i in range(loop_n):
     jax.block_until_ready(kctss_jax.plan(scenarios[i], keys[i], config))
   loop_per = (time.perf_counter() - t0) / max(loop_n, 1)
+  plan = state["plan"]
   return dict(
-      routing=config.routing, compile_s=first - run, first_call_s=first,
-      run_s=run, runs_s=runs, per_scenario_s=run / args.batch,
+      routing=config.routing, compile_s=state["first"] - run,
+      first_call_s=state["first"], run_s=run, runs_s=state["runs"],
+      cpu_s=statistics.median(state["cpu"]), cpus_s=state["cpu"],
+      per_scenario_s=run / args.batch,
       loop_per_scenario_s=loop_per if loop_n else None,
       speedup_vs_loop=loop_per / (run / args.batch) if loop_n else None,
-      stage_s=split, traces=dict(traces), first_call_compiled=compiled,
+      stage_s=split, traces=state["traces"],
+      first_call_compiled=state["compiled"],
       waypoints_mean=float(np.asarray(plan.waypoint_mask).sum(1).mean()),
       makespan_s_mean=float(np.mean(plan.makespan_s)),
       waf_mean=float(np.mean(plan.waf)))
+
+
+def bench(args, scenarios, batch, configs, workers):
+  """First calls of every config, then their warm runs alternated, then the
+  stage split and the `plan` loop of each."""
+  key = jax.random.key(args.seed)
+  plan_batch = functools.partial(kctss_jax.plan_batch, tsp_workers=workers)
+  states = [first_call(plan_batch, batch, key, c) for c in configs]
+  for i in range(args.repeats):
+    for config, state in zip(configs, states):
+      warm_run(plan_batch, batch, key, config, state, i, args.repeats)
+  return [finish(args, scenarios, batch, key, c, workers, s)
+          for c, s in zip(configs, states)]
 
 
 def main():
@@ -133,8 +160,8 @@ def main():
                for _ in range(args.batch)]
   batch = kctss_jax.stack(scenarios)
   routings = ("paper", "minmax") if args.routing == "both" else (args.routing,)
-  results = [bench(args, scenarios, batch, PlannerConfig(routing=r), workers)
-             for r in routings]
+  results = bench(args, scenarios, batch,
+                  [PlannerConfig(routing=r) for r in routings], workers)
   peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
   result = dict(batch=args.batch, agents=args.agents, size=args.size,
                 unit_fov_cells=args.unit_fov, peak_rss_gb=peak_gb,
@@ -142,7 +169,11 @@ def main():
                 load_average=os.getloadavg()[0], **results[0])
   if len(results) == 2:
     result["minmax"] = results[1]
-    result["minmax_over_paper_run"] = results[1]["run_s"] / results[0]["run_s"]
+    paper, minmax = results
+    result["minmax_over_paper_run"] = minmax["run_s"] / paper["run_s"]
+    result["minmax_over_paper_run_pairs"] = [
+        m / p for p, m in zip(paper["runs_s"], minmax["runs_s"])]
+    result["minmax_over_paper_cpu"] = minmax["cpu_s"] / paper["cpu_s"]
     result["minmax_over_paper_makespan"] = (results[1]["makespan_s_mean"]
                                             / results[0]["makespan_s_mean"])
   print(json.dumps(result, indent=1))

@@ -611,11 +611,12 @@ def neighbour_travel_matrix(points_xy, mask, free, cell_size, max_los_cells,
   edge = jnp.where(clear, euclid, jnp.inf)                         # (N, M)
   rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], nbr.shape)
   cols = jnp.where(nbr >= 0, nbr, n)
-  # Both directions in one scatter: the matrix is symmetric without a
-  # transpose pass.
-  dist = jnp.full((n, n), jnp.inf, jnp.float32).at[
-      jnp.concatenate([rows, cols]), jnp.concatenate([cols, rows])].min(
-          jnp.concatenate([edge, edge]), mode="drop")
+  # Each direction its own scatter: the matrix is symmetric without a
+  # transpose pass. (One scatter of the two concatenated took 15 ms more on
+  # 1792 waypoints: XLA fused the line-of-sight tests into the concatenation
+  # and ran them twice, on one thread. The same values.)
+  dist = jnp.full((n, n), jnp.inf, jnp.float32).at[rows, cols].min(
+      edge, mode="drop").at[cols, rows].min(edge, mode="drop")
   node = jnp.arange(n)
   dist = jnp.where(node[:, None] == node[None, :], 0.0, dist)
 
