@@ -168,14 +168,14 @@ def main():
                 cpu_count=os.cpu_count(), tsp_threads=workers,
                 load_average=os.getloadavg()[0], **results[0])
   if len(results) == 2:
-    result["minmax"] = results[1]
     paper, minmax = results
+    result["minmax"] = minmax
     result["minmax_over_paper_run"] = minmax["run_s"] / paper["run_s"]
     result["minmax_over_paper_run_pairs"] = [
         m / p for p, m in zip(paper["runs_s"], minmax["runs_s"])]
     result["minmax_over_paper_cpu"] = minmax["cpu_s"] / paper["cpu_s"]
-    result["minmax_over_paper_makespan"] = (results[1]["makespan_s_mean"]
-                                            / results[0]["makespan_s_mean"])
+    result["minmax_over_paper_makespan"] = (minmax["makespan_s_mean"]
+                                            / paper["makespan_s_mean"])
   print(json.dumps(result, indent=1))
   os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
   with open(args.out, "w") as f:
