@@ -450,6 +450,37 @@ def _noisy_matrix(seed: jax.Array, w: jax.Array, noise: jax.Array
   return w * (1.0 + noise * counter_rng.uniform(seed, lo, hi))
 
 
+def _bridge_maps(draws: jax.Array, n: jax.Array, span: int, size: int):
+  """The double-bridge kick as maps between positions (see `_double_bridge`).
+
+  Args:
+    draws: (3,) U[0, 1) values choosing the first cut and the two lengths.
+    n: () int32 number of valid nodes.
+    span: static longest segment.
+    size: static tour length M.
+
+  Returns:
+    src: (M,) int32, the kicked tour is ``t[src]``; dst: (M,) int32, its
+    inverse (the new position of each old one). Both the identity when
+    n < 4.
+  """
+  first = 1 + _draw_int(draws[0], jnp.maximum(n - 2, 1))
+  len_b = 1 + _draw_int(draws[1], span)
+  len_c = 1 + _draw_int(draws[2], span)
+  mid = jnp.minimum(first + len_b, n - 1)
+  end = jnp.minimum(mid + len_c, n)
+  k = jnp.arange(size)
+  c_len = end - mid
+  src = jnp.where((k >= first) & (k < first + c_len), mid + (k - first),
+                  jnp.where((k >= first + c_len) & (k < end),
+                            first + (k - first - c_len), k))
+  # Segment B (first .. mid - 1) moves right by C's length, C left by B's.
+  dst = jnp.where((k >= first) & (k < mid), k + c_len,
+                  jnp.where((k >= mid) & (k < end), k - (mid - first), k))
+  kicked = n >= 4
+  return jnp.where(kicked, src, k), jnp.where(kicked, dst, k)
+
+
 def _double_bridge(draws: jax.Array, t: jax.Array, n: jax.Array,
                    span: int) -> jax.Array:
   """Swaps two adjacent random segments (each at most ``span`` long).
@@ -463,17 +494,7 @@ def _double_bridge(draws: jax.Array, t: jax.Array, n: jax.Array,
   Returns:
     (M,) int32 kicked tour (unchanged when n < 4).
   """
-  first = 1 + _draw_int(draws[0], jnp.maximum(n - 2, 1))
-  len_b = 1 + _draw_int(draws[1], span)
-  len_c = 1 + _draw_int(draws[2], span)
-  mid = jnp.minimum(first + len_b, n - 1)
-  end = jnp.minimum(mid + len_c, n)
-  k = jnp.arange(t.shape[0])
-  c_len = end - mid
-  src = jnp.where((k >= first) & (k < first + c_len), mid + (k - first),
-                  jnp.where((k >= first + c_len) & (k < end),
-                            first + (k - first - c_len), k))
-  src = jnp.where(n >= 4, src, k)
+  src, _ = _bridge_maps(draws, n, span, t.shape[0])
   return t[src]
 
 
@@ -635,6 +656,22 @@ def _fresh(child: jax.Array, parent: jax.Array, n: jax.Array):
   return child_pos, at_pos[child_pos] & (idx < n)
 
 
+def _kicked(t: jax.Array, pos: jax.Array, src: jax.Array, dst: jax.Array,
+            n: jax.Array):
+  """`_fresh` of the tour ``t[src]`` kicked by `_bridge_maps`, from ``t``'s
+  inverse ``pos``: gathers only (the parent's position of the child's entry
+  k is ``src[k]``).
+
+  Returns:
+    child (M,) int32, its inverse, and (M,) bool its nodes on new edges.
+  """
+  idx = jnp.arange(t.shape[0])
+  child_pos = dst[pos]
+  new_edge = (jnp.abs(src - jnp.roll(src, -1)) != 1) & (idx < n - 1)
+  at_pos = new_edge | jnp.roll(new_edge, 1)
+  return t[src], child_pos, at_pos[child_pos] & (idx < n)
+
+
 def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
                config: TSPConfig) -> jax.Array:
   """Solves one instance; see `solve`.
@@ -748,26 +785,32 @@ def _improve_one(dist: jax.Array, mask: jax.Array, tour: jax.Array,
       t, pos, active = _search_step(w, nbr, t, pos, active, n, tol)
       return s + 1, t, pos, active
 
-    _, t, _, _ = jax.lax.while_loop(
+    _, t, pos, _ = jax.lax.while_loop(
         cond, body, (jnp.int32(0), t, pos, active))
-    return t
+    return t, pos
 
-  t = descend(t, _inverse(t), idx < n, limit)
+  t, pos = descend(t, _inverse(t), idx < n, limit)
   if kicks_per_node:
     # Iterated local search: a double-bridge kick of the best tour, the
     # search from the nodes on its new edges, kept where strictly shorter.
+    # The best tour's inverse and cost go along, so a kick neither scatters
+    # (an inverse) nor sums the best tour again.
     seed = counter_rng.seed_of(key)
 
-    def kick(i, t):
+    def kick(i, state):
+      t, pos, cost = state
       draws = counter_rng.uniform(seed, i, jnp.arange(3))
-      child = _double_bridge(draws, t, n, kick_span)
-      pos, active = _fresh(child, t, n)
-      child = descend(child, pos, active, _KICK_STEPS * kick_span)
-      better = _path_cost(w, child) < _path_cost(w, t) - tol
-      return jnp.where(better, child, t)
+      src, dst = _bridge_maps(draws, n, kick_span, size)
+      child, child_pos, active = _kicked(t, pos, src, dst, n)
+      child, child_pos = descend(child, child_pos, active,
+                                 _KICK_STEPS * kick_span)
+      child_cost = _path_cost(w, child)
+      better = child_cost < cost - tol
+      return (jnp.where(better, child, t), jnp.where(better, child_pos, pos),
+              jnp.where(better, child_cost, cost))
 
     kicks = jnp.where(n > kick_above, kicks_per_node * n, 0)
-    t = jax.lax.fori_loop(0, kicks, kick, t)
+    t, _, _ = jax.lax.fori_loop(0, kicks, kick, (t, pos, _path_cost(w, t)))
   nodes = order[jnp.minimum(t[:num_nodes], num_nodes - 1)]
   return jnp.where(idx[:num_nodes] < n, nodes, -1).astype(jnp.int32)
 
