@@ -500,19 +500,26 @@ def test_improve_kicks_only_instances_over_kick_above():
   assert not np.array_equal(np.asarray(kicked[1]), np.asarray(plain[1]))
 
 
+_KICK_SIZE = 40   # one tour length: each kernel compiles once per span
+_bridge_maps = jax.jit(tsp._bridge_maps, static_argnums=(2, 3))
+_double_bridge = jax.jit(tsp._double_bridge, static_argnums=3)
+_kicked, _fresh, _inverse = (jax.jit(tsp._kicked), jax.jit(tsp._fresh),
+                             jax.jit(tsp._inverse))
+
+
 @settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), size=st.integers(2, 40),
-       span=st.integers(1, 9))
-def test_kick_maps_match_the_double_bridge_and_fresh(seed, size, span):
+@given(seed=st.integers(0, 2**31 - 1), span=st.sampled_from([1, 3, 8]))
+def test_kick_maps_match_the_double_bridge_and_fresh(seed, span):
   # `_bridge_maps` is the double bridge as a pair of inverse position maps;
   # `_kicked` gives the kicked tour, its inverse and its nodes on new edges
   # as `_double_bridge` and `_fresh` do, from the parent's inverse alone.
   rng = np.random.default_rng(seed)
+  size = _KICK_SIZE
   n = int(rng.integers(1, size + 1))
   t = np.arange(size, dtype=np.int32)
   t[1:n] = 1 + rng.permutation(n - 1)           # positions >= n: own index
   draws = rng.random(3).astype(np.float32)
-  src, dst = tsp._bridge_maps(draws, np.int32(n), span, size)
+  src, dst = _bridge_maps(draws, np.int32(n), span, size)
   src, dst = np.asarray(src), np.asarray(dst)
   np.testing.assert_array_equal(src[dst], np.arange(size))
   # numpy reference: cut points as `_bridge_maps` draws them.
@@ -522,11 +529,11 @@ def test_kick_maps_match_the_double_bridge_and_fresh(seed, size, span):
   want = t.copy()
   if n >= 4:
     want = np.concatenate([t[:first], t[mid:end], t[first:mid], t[end:]])
-  child = np.asarray(tsp._double_bridge(draws, t, np.int32(n), span))
+  child = np.asarray(_double_bridge(draws, t, np.int32(n), span))
   np.testing.assert_array_equal(child, want)
-  pos = np.asarray(tsp._inverse(t))
-  kicked, kicked_pos, active = tsp._kicked(t, pos, src, dst, np.int32(n))
-  fresh_pos, fresh_active = tsp._fresh(child, t, np.int32(n))
+  pos = np.asarray(_inverse(t))
+  kicked, kicked_pos, active = _kicked(t, pos, src, dst, np.int32(n))
+  fresh_pos, fresh_active = _fresh(child, t, np.int32(n))
   np.testing.assert_array_equal(np.asarray(kicked), child)
   np.testing.assert_array_equal(np.asarray(kicked_pos), np.asarray(fresh_pos))
   np.testing.assert_array_equal(np.asarray(active), np.asarray(fresh_active))
