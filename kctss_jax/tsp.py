@@ -645,15 +645,28 @@ def _initial_slots(w: jax.Array, n: jax.Array, seed_init: jax.Array,
   return slots, positions, active
 
 
+def _on_new_edges(gap: jax.Array, child_pos: jax.Array,
+                  n: jax.Array) -> jax.Array:
+  """(M,) bool nodes of a child on edges its parent lacks.
+
+  Args:
+    gap: (M,) int32 distance in the parent between the nodes at child
+      positions k and k + 1 (1: an edge the parent has).
+    child_pos: (M,) int32 the child's inverse.
+    n: () int32 number of valid nodes.
+  """
+  idx = jnp.arange(gap.shape[0])
+  new_edge = (gap != 1) & (idx < n - 1)
+  at_pos = new_edge | jnp.roll(new_edge, 1)
+  return at_pos[child_pos] & (idx < n)
+
+
 def _fresh(child: jax.Array, parent: jax.Array, n: jax.Array):
   """Inverse of a child and its nodes on edges its parent lacks."""
-  idx = jnp.arange(child.shape[0])
   child_pos = _inverse(child)
   parent_pos = _inverse(parent)
   gap = jnp.abs(parent_pos[child] - parent_pos[jnp.roll(child, -1)])
-  new_edge = (gap != 1) & (idx < n - 1)
-  at_pos = new_edge | jnp.roll(new_edge, 1)
-  return child_pos, at_pos[child_pos] & (idx < n)
+  return child_pos, _on_new_edges(gap, child_pos, n)
 
 
 def _kicked(t: jax.Array, pos: jax.Array, src: jax.Array, dst: jax.Array,
@@ -665,11 +678,9 @@ def _kicked(t: jax.Array, pos: jax.Array, src: jax.Array, dst: jax.Array,
   Returns:
     child (M,) int32, its inverse, and (M,) bool its nodes on new edges.
   """
-  idx = jnp.arange(t.shape[0])
   child_pos = dst[pos]
-  new_edge = (jnp.abs(src - jnp.roll(src, -1)) != 1) & (idx < n - 1)
-  at_pos = new_edge | jnp.roll(new_edge, 1)
-  return t[src], child_pos, at_pos[child_pos] & (idx < n)
+  gap = jnp.abs(src - jnp.roll(src, -1))
+  return t[src], child_pos, _on_new_edges(gap, child_pos, n)
 
 
 def _solve_one(dist: jax.Array, mask: jax.Array, key: jax.Array,
